@@ -1,0 +1,122 @@
+"""The ``cableplan`` command line (SPEC section 2).
+
+Exit codes: 0 success, 2 bad input (one line on stderr naming what is wrong), 3 valid problem
+without a feasible plan.  A user mistake never prints a traceback.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+import numpy as np
+
+from .errors import CableplanError, EquilibriumError, InfeasibleError, ProblemError
+
+__all__ = ["main"]
+
+EXIT_OK, EXIT_INPUT, EXIT_INFEASIBLE = 0, 2, 3
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):  # one line, exit 2 (argparse's own convention too)
+        self.exit(EXIT_INPUT, f"cableplan: error: {message}\n")
+
+
+def _rest_report(problem, key):
+    from .problem import rest_positions
+    spec = getattr(problem, key)
+    if spec is None:
+        return None
+    P = rest_positions(problem, spec)
+    sysm = problem.system
+    return {
+        "given_by": "points" if "points" in spec else "robots",
+        "robots": {r.name: P[r.point - 1].round(6).tolist() for r in sysm.robots},
+        "outputs": {str(q): P[q - 1].round(6).tolist() for q in problem.outputs},
+        "points": P.round(6).tolist(),
+        "tensions_N": sysm.tensions(P).round(6).tolist(),
+    }
+
+
+def cmd_check(args) -> int:
+    from .problem import load_problem
+    prob = load_problem(args.problem)
+    fm = prob.flatmap
+    sysm = prob.system
+    try:
+        start = _rest_report(prob, "start")
+        goal = _rest_report(prob, "goal")
+    except EquilibriumError as exc:
+        raise ProblemError("task.start/goal", f"a reachable rest state ({exc})") from None
+    hover = {r.name: None for r in sysm.robots}
+    if start is not None:
+        P = np.array(start["points"])
+        st = fm.static_state({q: P[q - 1] for q in fm.outputs})
+        hover = {nm: round(float(v["thrust"][0]), 6) for nm, v in st["robots"].items()}
+    info = {
+        "name": prob.name,
+        "class": sysm.system_class,
+        "points": sysm.n,
+        "robots": {r.name: r.point for r in sysm.robots},
+        "flat_outputs": {"points": list(fm.outputs), "yaw": [r.name for r in sysm.robots]},
+        "scheme": fm.scheme.describe(),
+        "derivative_order": fm.order,
+        "derivative_orders": fm.orders,
+        "start": start,
+        "goal": goal,
+        "hover_thrust_N": hover,
+    }
+    if args.json:
+        print(json.dumps(info))
+        return EXIT_OK
+    print(f"problem          {prob.name}")
+    print(f"class            ({info['class']})  n={sysm.n} points, robots "
+          + ", ".join(f"{r.name}@{r.point}" for r in sysm.robots))
+    print(f"flat outputs     points {list(fm.outputs)} + yaw of "
+          + ", ".join(info["flat_outputs"]["yaw"]) + f"  [{fm.scheme.describe()}]")
+    print(f"derivative order {fm.order} (torques); thrust {fm.orders['thrust']}, "
+          f"tension {fm.orders['tension']}")
+    for key, rep in (("start", start), ("goal", goal)):
+        if rep is None:
+            continue
+        print(f"{key:5s} (rest, by {rep['given_by']})")
+        for nm, p in rep["robots"].items():
+            print(f"    robot {nm:8s} {np.array2string(np.array(p), precision=4)}")
+        for q, p in rep["outputs"].items():
+            print(f"    output p{q:<6s} {np.array2string(np.array(p), precision=4)}")
+        print(f"    tensions N   {np.array2string(np.array(rep['tensions_N']), precision=4)}")
+    print("hover thrust N   " + ", ".join(f"{k}={v}" for k, v in hover.items()))
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="cableplan", description="Plan trajectories for quadrotors carrying "
+                "an elastic cable (flatness-based).")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    c = sub.add_parser("check", help="validate a problem; print class, flat outputs, "
+                       "derivative order and the rest start/goal")
+    c.add_argument("problem")
+    c.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    c.set_defaults(func=cmd_check)
+    return p
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except ProblemError as exc:
+        print(f"cableplan: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+    except InfeasibleError as exc:
+        print(f"cableplan: infeasible: {exc}", file=sys.stderr)
+        return EXIT_INFEASIBLE
+    except CableplanError as exc:
+        print(f"cableplan: error: {exc}", file=sys.stderr)
+        return EXIT_INPUT
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,27 @@
+# Class (c1): two Crazyflies carry the paper's Table I cable (n=6, 1 m) rest to rest,
+# with a sphere in the way.  Start and goal are given by robot positions (the statics are solved).
+name: c1_rest_to_rest
+cable:
+  points: 6
+  mass: 1.16e-3
+  rest_length: [0.1950, 0.1942, 0.1827, 0.1943, 0.1977]
+  stiffness: [11.312, 5.411, 15.519, 7.008, 14.477]
+  damping: 0.002
+robots:
+  - {name: cf1, point: 1, mass: 0.032, inertia: [1.66e-5, 1.66e-5, 2.93e-5], thrust_max: 0.60, thrust_min: 0.05, tilt_max_deg: 35, body_rate_max: 10.0}
+  - {name: cf2, point: 6, mass: 0.032, inertia: [1.66e-5, 1.66e-5, 2.93e-5], thrust_max: 0.60, thrust_min: 0.05, tilt_max_deg: 35, body_rate_max: 10.0}
+task:
+  duration: 6.0
+  start:
+    robots: {cf1: [0.0, -0.2, 1.0], cf2: [0.0, 0.2, 1.0]}
+  goal:
+    robots: {cf1: [1.5, -0.2, 1.0], cf2: [1.5, 0.2, 1.0]}
+constraints:
+  tension_min: 0.001
+  floor: 0.0
+  robot_separation_min: 0.25
+  clearance: {robot: 0.10, cable: 0.02}
+  obstacles:
+    - {type: sphere, center: [0.75, 0.0, 0.35], radius: 0.15}
+objective:
+  snap: 1.0
