@@ -371,7 +371,7 @@ class FlatMap:
 
     # -- numeric evaluation -----------------------------------------------------------------
     def evaluate(self, point_derivs: dict, yaw_derivs: dict | None = None,
-                 chunk: int = 4096) -> dict:
+                 chunk: int = 16384) -> dict:
         """Evaluate the map numerically at N instants.
 
         Parameters
