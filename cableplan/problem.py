@@ -351,20 +351,27 @@ def parse_problem(data: dict, source: str | None = None) -> Problem:
                  for k, d in (("snap", 1.0), ("time", 0.0), ("thrust", 0.0))}
     s = data.get("solver") or {}
     _keys(s, "solver", ("segments", "degree", "samples", "max_iter", "init", "dense_factor",
-                        "tol"))
+                        "tol", "hessian", "expand"))
     deg = s.get("degree", "auto")
     if deg != "auto":
         deg = _int(deg, "solver.degree", lo=flatmap.order + 1)
     init = s.get("init", "ruckig")
     if init not in ("ruckig", "toppra", "straight"):
         raise ProblemError("solver.init", "one of ruckig, toppra, straight", init)
-    solver = {"segments": _int(s.get("segments", 12), "solver.segments", lo=1, hi=200),
+    seg = s.get("segments", 12)
+    solver = {"segments": seg if seg == "auto" else _int(seg, "solver.segments", lo=1, hi=200),
               "degree": deg,
               "samples": _int(s.get("samples", 80), "solver.samples", lo=4, hi=5000),
               "max_iter": _int(s.get("max_iter", 1000), "solver.max_iter", lo=1),
               "init": init,
               "dense_factor": _int(s.get("dense_factor", 10), "solver.dense_factor", lo=10),
-              "tol": _num(s.get("tol", 1e-8), "solver.tol", lo=0, lo_open=True)}
+              "tol": _num(s.get("tol", 1e-8), "solver.tol", lo=0, lo_open=True),
+              "hessian": s.get("hessian", "objective"),
+              "expand": s.get("expand", False)}
+    if solver["hessian"] not in ("objective", "exact"):
+        raise ProblemError("solver.hessian", "objective or exact", solver["hessian"])
+    if not isinstance(solver["expand"], bool):
+        raise ProblemError("solver.expand", "true or false", solver["expand"])
     prob = Problem(
         name=name, system=system, outputs=flatmap.outputs, duration=duration,
         duration_bounds=bounds, start=start, goal=goal, yaw=yaw, waypoints=waypoints, path=path,

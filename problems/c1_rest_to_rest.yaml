@@ -22,6 +22,6 @@ constraints:
   robot_separation_min: 0.25
   clearance: {robot: 0.10, cable: 0.02}
   obstacles:
-    - {type: sphere, center: [0.75, 0.0, 0.35], radius: 0.15}
+    - {type: sphere, center: [0.75, 0.0, 0.52], radius: 0.12}
 objective:
   snap: 1.0

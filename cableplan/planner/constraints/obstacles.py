@@ -1,0 +1,92 @@
+"""Obstacle avoidance for every robot, every cable point and points along every segment.
+
+Smooth formulations for the NLP: spheres by squared distance; vertical cylinders and
+axis-aligned boxes as a *conservative* soft maximum of the separating half-space distances
+(log-sum-exp minus log(m)/beta never exceeds the true maximum, so the NLP constraint implies
+the exact one).  The dense check uses exact signed distances.
+"""
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from .base import SEGMENT_FRACTIONS, Constraint, segment_samples
+
+__all__ = ["ObstacleConstraint", "signed_distance"]
+
+BETA = 300.0  # 1/m, sharpness of the soft maximum (conservative by at most log(6)/BETA = 6 mm)
+
+
+def signed_distance(ob, X: np.ndarray) -> np.ndarray:
+    """Exact signed distance (m, negative inside) of points X (..., 3) to an obstacle."""
+    if ob.type == "sphere":
+        return np.linalg.norm(X - np.asarray(ob.center), axis=-1) - ob.radius
+    if ob.type == "cylinder":
+        dxy = np.linalg.norm(X[..., :2] - np.asarray(ob.center), axis=-1) - ob.radius
+        dz = np.maximum(ob.z[0] - X[..., 2], X[..., 2] - ob.z[1])
+        out = np.hypot(np.maximum(dxy, 0), np.maximum(dz, 0))
+        return np.where((dxy <= 0) & (dz <= 0), np.maximum(dxy, dz), out)
+    lo, hi = np.asarray(ob.lo), np.asarray(ob.hi)
+    q = np.maximum(lo - X, X - hi)
+    outside = np.linalg.norm(np.maximum(q, 0), axis=-1)
+    return np.where(np.all(q <= 0, axis=-1), q.max(axis=-1), outside)
+
+
+def _smooth_outside(ob, p, clearance):
+    """Scalar SX expression >= 0 implies the point p is outside the obstacle + clearance."""
+    if ob.type == "sphere":
+        c = ca.DM(list(ob.center))
+        return ca.sumsqr(p - c) - (ob.radius + clearance) ** 2
+    if ob.type == "cylinder":
+        dxy = ca.sqrt((p[0] - ob.center[0]) ** 2 + (p[1] - ob.center[1]) ** 2 + 1e-12)
+        terms = [dxy - ob.radius - clearance, ob.z[0] - clearance - p[2], p[2] - ob.z[1] - clearance]
+    else:
+        terms = []
+        for i in range(3):
+            terms += [ob.lo[i] - clearance - p[i], p[i] - ob.hi[i] - clearance]
+    v = ca.vertcat(*terms)
+    return ca.log(ca.sum1(ca.exp(BETA * v))) / BETA - np.log(len(terms)) / BETA
+
+
+class ObstacleConstraint(Constraint):
+    family, unit = "collision", "m"
+    margin = 5e-3  # m kept free between collocation instants
+
+    @property
+    def active(self):
+        return bool(self.problem.obstacles)
+
+    def _clearances(self):
+        s = self.problem.system
+        rob = set(s.robot_points)
+        pts = [(q, self.problem.clearance_robot if q in rob else self.problem.clearance_cable)
+               for q in range(1, s.n + 1)]
+        return pts
+
+    def rows(self, J):
+        s = self.problem.system
+        ex = []
+        P = {q: J["P"][q].c[0] for q in range(1, s.n + 1)}
+        for ob in self.problem.obstacles:
+            for q, cl in self._clearances():
+                ex.append(_smooth_outside(ob, P[q], cl + self.margin))
+            for f in SEGMENT_FRACTIONS:
+                for q in range(1, s.n):
+                    x = (1 - f) * P[q] + f * P[q + 1]
+                    ex.append(_smooth_outside(ob, x, self.problem.clearance_cable + self.margin))
+        return ex, [0.0] * len(ex), [np.inf] * len(ex)
+
+    def worst(self, S):
+        best = (0.0, self.family)
+        cl = np.array([c for _, c in self._clearances()])
+        seg = segment_samples(S["p"])
+        for k, ob in enumerate(self.problem.obstacles):
+            pen = cl[None] - signed_distance(ob, S["p"])
+            pen_seg = self.problem.clearance_cable - signed_distance(ob, seg)
+            v = max(0.0, float(pen.max()), float(pen_seg.max()))
+            if v > best[0]:
+                best = (v, f"obstacles[{k}] ({ob.type}; penetration {v:.3g} m incl. clearance)")
+        return best
+
+    def violation(self, S):
+        return self.worst(S)[0]

@@ -1,0 +1,452 @@
+"""The planning NLP: B-spline flat outputs, the flatness map at collocation instants, IPOPT.
+
+Reads top to bottom as CasADi's examples do: decision variables (free control points, and the
+inverse duration when it is free), objective (snap, time, thrust, path tracking), dynamics (the
+flatness map: one CasADi Function per instant, mapped over the instants), path constraints (one
+family per module in :mod:`cableplan.planner.constraints`), boundary conditions (rest at start
+and goal: the first and last ``order + 1`` control points coincide), initial guess, solve.
+
+The NLP is built once; :meth:`Planner.solve` can be called again with a new start/goal (they
+are NLP parameters) and warm-starts from the previous solution.
+"""
+from __future__ import annotations
+
+import logging
+import math
+import sys
+import time
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+
+from ..bspline import BSplineBasis
+from ..errors import EquilibriumError, InfeasibleError, ProblemError
+from ..jets import Jet
+from ..plan import Plan, dense_check
+from .constraints import FAMILIES
+from .initial_guess import ruckig_guess, straight_guess, toppra_guess
+from .paths import path_displacement
+
+__all__ = ["Planner", "solve", "resolve_segments"]
+
+log = logging.getLogger("cableplan")
+log.addHandler(logging.NullHandler())
+
+PATH_WEIGHT = 1.0e4  # weight of mean squared path error (m^-2), relative to a unit snap term
+
+
+def resolve_segments(problem) -> tuple[int, int]:
+    """(degree, segments) from the solver options and the derivative order."""
+    K = problem.flatmap.order
+    deg = problem.solver["degree"]
+    deg = K + 1 if deg == "auto" else int(deg)
+    seg = problem.solver["segments"]
+    seg = K + 13 if seg == "auto" else int(seg)
+    free = seg + deg - 2 * (K + 1)
+    if free < 1:
+        raise ProblemError("solver.segments", f"at least {2 * (K + 1) - deg + 1} B-spline "
+                           f"intervals for degree {deg} (rest at both ends fixes "
+                           f"{2 * (K + 1)} control points)", seg)
+    return deg, seg
+
+
+def _sparse_dm(M: np.ndarray) -> ca.DM:
+    S = sp.csc_matrix(np.where(np.abs(M) < 1e-300, 0.0, M))
+    return ca.DM(ca.Sparsity(S.shape[0], S.shape[1], S.indptr.tolist(), S.indices.tolist()),
+                 S.data.tolist())
+
+
+class _Progress(ca.Callback):
+    """Per-iteration progress line on stderr (iteration, objective, constraint violation)."""
+
+    def __init__(self, nx, ng, np_, lbg, ubg, stream=sys.stderr):
+        ca.Callback.__init__(self)
+        self.nx, self.ng, self.np_ = nx, ng, np_
+        self.lbg, self.ubg = lbg, ubg
+        self.stream = stream
+        self.it = 0
+        self.construct("progress", {})
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        n = ca.nlpsol_out(i)
+        if n in ("f",):
+            return ca.Sparsity.scalar()
+        if n in ("x", "lam_x"):
+            return ca.Sparsity.dense(self.nx)
+        if n in ("g", "lam_g"):
+            return ca.Sparsity.dense(self.ng)
+        if n == "lam_p":
+            return ca.Sparsity.dense(self.np_)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg):
+        g = np.asarray(arg[ca.nlpsol_out().index("g")]).ravel()
+        f = float(arg[ca.nlpsol_out().index("f")])
+        viol = float(np.max(np.concatenate([[0.0], self.lbg - g, g - self.ubg])))
+        print(f"  iter {self.it:4d}  objective {f:12.6g}  infeasibility {viol:9.3g}",
+              file=self.stream, flush=True)
+        self.it += 1
+        return [0]
+
+
+class Planner:
+    """The planning NLP of one problem, built once and solvable many times.
+
+    Parameters
+    ----------
+    problem : a validated Problem.
+    samples : collocation instants (default: ``solver.samples``).
+    progress : print per-iteration progress to stderr.
+    """
+
+    def __init__(self, problem, samples: int | None = None, progress: bool = False):
+        self.problem = problem
+        self.fm = problem.flatmap
+        self.K = self.fm.order
+        self.degree, self.segments = resolve_segments(problem)
+        self.basis = BSplineBasis(self.degree, self.segments)
+        self.r = self.K + 1
+        self.nfree = self.basis.size - 2 * self.r
+        self.N = int(samples or problem.solver["samples"])
+        self.tau = (np.arange(self.N) + 0.5) / self.N
+        self.outputs = list(self.fm.outputs)
+        self.free_T = problem.free_duration
+        self.path = problem.path
+        self.goal_free = problem.goal is None
+        if self.free_T and (problem.waypoints or self.path):
+            raise ProblemError("task.duration", "a fixed duration with waypoints or a path "
+                               "(their times are absolute)")
+        self.families = [c(problem) for c in FAMILIES]
+        self.families = [c for c in self.families if c.active]
+        self.progress = progress
+        self._warm = None
+        self._last = None
+        self._build()
+
+    # -- layout --------------------------------------------------------------------------------
+    def _x_layout(self):
+        nout = len(self.outputs)
+        n = 3 * self.nfree * nout
+        self.ix_goal = n
+        if self.goal_free:
+            n += 3 * nout
+        self.ix_s = n
+        if self.free_T:
+            n += 1
+        return n
+
+    def _build(self):
+        t0 = time.perf_counter()
+        prob, fm, K, N = self.problem, self.fm, self.K, self.N
+        nout, nR = len(self.outputs), len(prob.system.robots)
+
+        # per-instant map: tau-Taylor coefficients, inverse duration, yaws -> constraint rows
+        ny = 3 * (K + 1) * nout
+        ytau = ca.SX.sym("ytau", ny)
+        s_sym = ca.SX.sym("s")
+        yaw0 = ca.SX.sym("yaw", nR)
+        pts = {}
+        for i, q in enumerate(self.outputs):
+            off = 3 * (K + 1) * i
+            pts[q] = Jet([ytau[off + 3 * k: off + 3 * k + 3] * s_sym ** k for k in range(K + 1)])
+        yaws = {r.name: Jet([yaw0[j]] + [0 * yaw0[j]] * K)
+                for j, r in enumerate(prob.system.robots)}
+        J = fm.jets(pts, yaws)
+        rows, lb, ub, self.row_family = [], [], [], []
+        for c in self.families:
+            e, l, u = c.rows(J)
+            rows += e
+            lb += l
+            ub += u
+            self.row_family += [c.family] * len(e)
+        thrust = ca.vertcat(*[J["robots"][r.name]["thrust"].c[0] for r in prob.system.robots])
+        g_inst = ca.vertcat(*rows)
+        self.inst = ca.Function("instant", [ytau, s_sym, yaw0], [g_inst, thrust])
+        self.inst_map = self.inst.map(N)
+        self.m = g_inst.numel()
+
+        # decision variables and parameters
+        nx = self._x_layout()
+        X = ca.MX.sym("X", nx)
+        npar = 6 * nout + nR + 1
+        P = ca.MX.sym("P", npar)
+        start = ca.reshape(P[:3 * nout], 3, nout)
+        goal = ca.reshape(P[3 * nout:6 * nout], 3, nout)
+        yawp = P[6 * nout:6 * nout + nR]
+        s = X[self.ix_s] if self.free_T else P[6 * nout + nR]
+        self.npar = npar
+        if self.goal_free:
+            goal = ca.reshape(X[self.ix_goal:self.ix_goal + 3 * nout], 3, nout)
+        r = self.r
+        C = {}
+        for i, q in enumerate(self.outputs):
+            free = ca.reshape(X[3 * self.nfree * i: 3 * self.nfree * (i + 1)], self.nfree, 3)
+            C[q] = ca.vertcat(ca.repmat(start[:, i].T, r, 1), free, ca.repmat(goal[:, i].T, r, 1))
+        Bk = [_sparse_dm(M) for M in self.basis.taylor_matrices(self.tau, K)]
+        blocks = []
+        for q in self.outputs:
+            for k in range(K + 1):
+                blocks.append(ca.mtimes(Bk[k], C[q]).T)
+        Ytau = ca.vertcat(*blocks)  # (ny, N)
+        G, TH = self.inst_map(Ytau, ca.repmat(s, 1, N), ca.repmat(yawp, 1, N))
+
+        # objective
+        G4 = _sparse_dm(self.basis.gram(4))
+        snap = 0
+        for q in self.outputs:
+            for d in range(3):
+                snap += ca.bilin(G4, C[q][:, d], C[q][:, d])
+        snap = snap * s ** 7
+        self.snap_fun = ca.Function("snap", [X, P], [snap])
+        self.snap_scale = ca.MX.sym("snap_scale")  # set at first solve (objective ~ 1)
+        w = prob.objective
+        T = 1 / s
+        f = w["snap"] * snap / self.snap_scale
+        if w["time"] > 0:
+            f += w["time"] * T
+        if w["thrust"] > 0:
+            self.hover = ca.MX.sym("hover", nR)
+            f += w["thrust"] * ca.sumsqr(TH - ca.repmat(self.hover, 1, N)) * T / N
+        else:
+            self.hover = ca.MX.sym("hover", nR)
+        if self.path is not None:
+            ref = ca.MX.sym("ref", 3 * len(self.path["points"]), N)
+            self.ref = ref
+            err = 0
+            for i, q in enumerate(self.path["points"]):
+                pos = ca.mtimes(Bk[0], C[q]).T
+                err += ca.sumsqr(pos - ref[3 * i:3 * i + 3, :])
+            f += PATH_WEIGHT * err / N
+        else:
+            self.ref = ca.MX.sym("ref", 0, 0)
+
+        # waypoints (fixed duration): p_q(t_w) = position
+        gw = []
+        for wp in prob.waypoints:
+            B0 = self.basis.matrix(wp["t"] / prob.duration, 0)
+            gw.append(ca.mtimes(ca.DM(B0), C[wp["point"]]).T - ca.DM(wp["position"]))
+        g_all = ca.vertcat(ca.vec(G), *gw)
+        self.lbg = np.concatenate([np.tile(lb, N), np.zeros(3 * len(gw))])
+        self.ubg = np.concatenate([np.tile(ub, N), np.zeros(3 * len(gw))])
+        self.nx, self.ng = nx, g_all.numel()
+        pp = ca.vertcat(P, self.snap_scale, self.hover, ca.vec(self.ref))
+        self.nlp = {"x": X, "p": pp, "f": f, "g": g_all}
+        self.C_fun = ca.Function("C", [X, P], [ca.horzcat(*[C[q] for q in self.outputs])])
+        self.instant_rows = (np.array(lb), np.array(ub))
+        self.lbx = -np.inf * np.ones(nx)
+        self.ubx = np.inf * np.ones(nx)
+        if self.free_T:
+            lo, hi = prob.duration_bounds
+            self.lbx[self.ix_s], self.ubx[self.ix_s] = 1.0 / hi, 1.0 / lo
+        self.solver = self._make_solver(warm=False)
+        self.build_time_s = time.perf_counter() - t0
+
+    def _make_solver(self, warm: bool):
+        prob = self.problem
+        ipopt = {"print_level": 0, "max_iter": prob.solver["max_iter"], "tol": prob.solver["tol"],
+                 "mu_strategy": "adaptive", "sb": "yes", "acceptable_tol": 1e-6}
+        if warm:
+            # measured on c1 (5 cm goal change): mu_init 1e-4 + adaptive took 14-19
+            # iterations; mu_init 1e-6 + monotone, 24-26 (interior-point warm starts are weak)
+            ipopt.update({"warm_start_init_point": "yes", "mu_init": 1e-4,
+                          "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6})
+        opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False,
+                "expand": bool(prob.solver["expand"])}
+        if prob.solver["hessian"] == "objective":
+            # the snap/time/thrust objective's exact Hessian without the constraints' curvature:
+            # convex, no regularization, and no second derivatives of the deep flatness chain
+            # (measured: fewer iterations than the exact Hessian, each ~2x cheaper)
+            X, Pp = self.nlp["x"], self.nlp["p"]
+            lam_f = ca.MX.sym("lam_f")
+            lam_g = ca.MX.sym("lam_g", self.nlp["g"].sparsity())
+            H = ca.triu(ca.hessian(self.nlp["f"], X)[0])
+            opts["hess_lag"] = ca.Function("nlp_hess_l", [X, Pp, lam_f, lam_g], [lam_f * H],
+                                           ["x", "p", "lam_f", "lam_g"],
+                                           ["triu_hess_gamma_x_x"])
+        if self.progress:
+            self._cb = _Progress(self.nx, self.ng, self.nlp["p"].numel(), self.lbg, self.ubg)
+            opts["iteration_callback"] = self._cb
+        return ca.nlpsol("planner", "ipopt", self.nlp, opts)
+
+    # -- boundary states --------------------------------------------------------------------------
+    def rest_outputs(self, spec) -> dict:
+        """Output positions of a rest state given as SPEC's start/goal spec."""
+        from ..problem import rest_positions
+        P = rest_positions(self.problem, spec)
+        return {q: P[q - 1].copy() for q in self.outputs}
+
+    def _check_rest(self, outputs: dict, which: str):
+        S = self.fm.static_state(outputs)
+        for c in self.families:
+            v, where = c.worst(S)
+            if v > 0:
+                raise InfeasibleError(f"the {which} rest state violates {where}", limit=where)
+        return S
+
+    # -- initial guess -------------------------------------------------------------------------
+    def _guess(self, start, goal, T):
+        prob = self.problem
+        tfit = np.linspace(0, 1, 400)
+        init = prob.solver["init"]
+        if self.path is not None:
+            T = prob.duration
+            traj = self._path_ref(start, tfit * T)
+            for q in self.outputs:
+                traj.setdefault(q, np.repeat(start[q][None], tfit.size, 0))
+            goal = {q: traj[q][-1] for q in self.outputs}
+        elif init == "ruckig" and not prob.waypoints:
+            T, smp = ruckig_guess(prob, start, goal, T)
+            traj = smp(tfit * T)
+        elif init in ("toppra", "ruckig"):
+            T, smp = toppra_guess(prob, start, goal, T, prob.waypoints)
+            traj = smp(tfit * T)
+        else:
+            T = T or float(np.mean(prob.duration_bounds))
+            traj = straight_guess(tfit * T, T, start, goal)
+        if self.free_T:
+            lo, hi = prob.duration_bounds
+            T = float(np.clip(T, lo, hi))
+        if self.path is None:
+            # the timing/duration came from the init method; the shape is the minimum-snap
+            # spline with the same ends (and waypoints): the NLP's own objective, unconstrained
+            C = {}
+            for q in self.outputs:
+                through = [(w["t"] / T, w["position"]) for w in prob.waypoints
+                           if w["point"] == q]
+                C[q] = self.basis.min_snap(start[q], goal[q], self.K, through=through)
+            return T, C
+        C = {q: self.basis.rest_fit(tfit, traj[q], start[q], goal[q], self.K,
+                                    goal_free=self.goal_free) for q in self.outputs}
+        return T, C
+
+    def _path_ref(self, start, t):
+        d = path_displacement(self.path, t, self.problem.duration)
+        return {q: start[q][None] + d for q in self.path["points"]}
+
+    def _pack(self, C: dict, T: float) -> np.ndarray:
+        x = np.zeros(self.nx)
+        r = self.r
+        for i, q in enumerate(self.outputs):
+            x[3 * self.nfree * i: 3 * self.nfree * (i + 1)] = \
+                C[q][r:r + self.nfree].ravel(order="F")
+            if self.goal_free:
+                x[self.ix_goal + 3 * i: self.ix_goal + 3 * i + 3] = C[q][-1]
+        if self.free_T:
+            x[self.ix_s] = 1.0 / T
+        return x
+
+    def _params(self, start, goal, T):
+        prob = self.problem
+        nout = len(self.outputs)
+        P = np.zeros(self.npar)
+        P[:3 * nout] = np.concatenate([start[q] for q in self.outputs])
+        if goal is not None:
+            P[3 * nout:6 * nout] = np.concatenate([goal[q] for q in self.outputs])
+        P[6 * nout:6 * nout + len(prob.system.robots)] = [prob.yaw[r.name] for r in prob.system.robots]
+        P[-1] = 1.0 / T
+        return P
+
+    # -- solve ---------------------------------------------------------------------------------
+    def solve(self, start: dict | None = None, goal: dict | None = None,
+              warm: bool | None = None, refine: int = 2, initial: Plan | None = None) -> Plan:
+        """Solve for rest-to-rest motion between output positions ``start`` and ``goal``
+        ({point: (3,)}; default: the problem's).  ``warm``: reuse the last solution as the
+        initial point (default: when there is one).  ``refine``: re-solve up to this many
+        times with twice the collocation instants when the dense check finds a violation.
+        ``initial``: a plan whose splines are the initial point (instead of the init method).
+        """
+        prob = self.problem
+        try:
+            start = start or self.rest_outputs(prob.start)
+            goal = goal or (self.rest_outputs(prob.goal) if prob.goal is not None else None)
+        except EquilibriumError as exc:
+            raise InfeasibleError(str(exc), limit="tension_min") from None
+        start = {q: np.asarray(v, float) for q, v in start.items()}
+        S0 = self._check_rest(start, "start")
+        if goal is not None:
+            goal = {q: np.asarray(v, float) for q, v in goal.items()}
+            self._check_rest(goal, "goal")
+        hover = np.array([S0["robots"][r.name]["thrust"][0] for r in prob.system.robots])
+        warm = (self._last is not None) if warm is None else warm
+        T_fixed = prob.duration
+        if warm and self._last is not None:
+            x0, lam_x, lam_g, scale = self._last
+            T_guess = T_fixed or 1.0 / x0[self.ix_s]
+            solver = self._warm or self._make_solver(warm=True)
+            self._warm = solver
+        else:
+            if initial is not None:
+                T_guess, C0 = initial.duration, initial.coeffs
+            else:
+                T_guess, C0 = self._guess(start, goal, T_fixed)
+            x0 = self._pack(C0, T_guess)
+            lam_x = lam_g = None
+            solver = self.solver
+            Pn = self._params(start, goal if goal else {q: C0[q][-1] for q in self.outputs},
+                              T_guess)
+            scale = float(self.snap_fun(x0, Pn))
+            scale = scale if scale > 1e-12 else 1.0
+        T_par = T_fixed or T_guess
+        P = self._params(start, goal, T_par)
+        ref = np.zeros((0,))
+        if self.path is not None:
+            R = self._path_ref(start, self.tau * prob.duration)
+            ref = np.concatenate([R[q].T for q in self.path["points"]], axis=0).ravel(order="F")
+        p_all = np.concatenate([P, [scale], hover, ref])
+        args = dict(x0=x0, p=p_all, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
+        if lam_x is not None:
+            args.update(lam_x0=lam_x, lam_g0=lam_g)
+        t0 = time.perf_counter()
+        sol = solver(**args)
+        solve_time = time.perf_counter() - t0
+        stats = solver.stats()
+        x = np.asarray(sol["x"]).ravel()
+        ok = bool(stats.get("success", False))
+        self._last = (x, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel(),
+                      scale) if ok else self._last
+        T = T_fixed if not self.free_T else 1.0 / x[self.ix_s]
+        Cm = np.asarray(self.C_fun(x, P))
+        coeffs = {q: Cm[:, 3 * i:3 * i + 3] for i, q in enumerate(self.outputs)}
+        info = {"status": stats.get("return_status", "unknown"), "ipopt_success": ok,
+                "iterations": int(stats.get("iter_count", -1)), "solve_time_s": solve_time,
+                "build_time_s": self.build_time_s, "objective": float(sol["f"]),
+                "snap": float(self.snap_fun(x, P)), "samples": self.N, "warm_start": bool(warm),
+                "degree": self.degree, "segments": self.segments}
+        plan = Plan(prob, self.basis, coeffs, T, info=info)
+        chk = dense_check(plan)
+        plan.info["check"] = chk
+        fam = ("thrust", "tilt", "tension", "collision", "separation", "floor", "body_rate")
+        violated = any(chk[k] > 0 for k in fam) or not chk["finite"]
+        if ok and violated and refine > 0:
+            finer = Planner(prob, samples=2 * self.N, progress=self.progress)
+            finer_plan = finer.solve(start, goal, warm=False, refine=refine - 1, initial=plan)
+            finer_plan.info["solve_time_s"] += solve_time
+            finer_plan.info["iterations"] += plan.info["iterations"]
+            return finer_plan
+        if ok and not violated:
+            plan.info.update(status="solved", success=True)
+        elif ok:
+            plan.info.update(status=f"dense check failed: {chk['binding']}", success=False)
+        else:
+            plan.info.update(status=f"infeasible ({info['status']}): binding limit "
+                             f"{chk['binding'] or 'unknown'}", success=False)
+        plan.info["binding"] = chk["binding"] if not plan.info["success"] else None
+        return plan
+
+
+def solve(problem, progress: bool = False) -> Plan:
+    """Build the NLP of ``problem`` and solve it once."""
+    return Planner(problem, progress=progress).solve()
