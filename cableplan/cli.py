@@ -90,6 +90,96 @@ def cmd_check(args) -> int:
     return EXIT_OK
 
 
+def _say(args, msg):
+    if not getattr(args, "quiet", False):
+        print(msg, file=sys.stderr, flush=True)
+
+
+def _earlier_good(out_dir) -> bool:
+    from pathlib import Path
+    f = Path(out_dir) / "summary.json"
+    try:
+        return bool(json.loads(f.read_text()).get("success"))
+    except (OSError, ValueError):
+        return False
+
+
+def _write_failure(args, summary: dict) -> str:
+    from pathlib import Path
+
+    from .export.files import atomic_write_text
+    out = Path(args.out)
+    name = "failed_summary.json" if _earlier_good(out) else "summary.json"
+    atomic_write_text(out / name, json.dumps(summary, indent=2) + "\n")
+    return str(out / name)
+
+
+def cmd_solve(args) -> int:
+    import time
+
+    from .export.writer import render_exports, summary_dict, write_files
+    from .planner import Planner
+    from .plots import plan_figure_png
+    from .problem import load_problem
+    if args.rate <= 0:
+        raise ProblemError("--rate", "a positive rate in Hz", args.rate)
+    prob = load_problem(args.problem)
+    t0 = time.perf_counter()
+    _say(args, f"cableplan: {prob.name}: class ({prob.system.system_class}), outputs "
+               f"{list(prob.outputs)}, derivative order {prob.flatmap.order}; building NLP")
+    try:
+        planner = Planner(prob, progress=not args.quiet)
+        _say(args, f"cableplan: NLP built in {planner.build_time_s:.2f} s "
+                   f"({planner.nx} variables, {planner.ng} constraints); solving")
+        plan = planner.solve()
+    except InfeasibleError as exc:
+        summary = {"status": f"infeasible: {exc}", "success": False, "solve_time_s": None,
+                   "iterations": 0, "duration_s": prob.duration, "objective": None,
+                   "flat_outputs": {"points": list(prob.outputs),
+                                    "yaw": [r.name for r in prob.system.robots]},
+                   "binding_limit": exc.limit, "check": {}}
+        where = _write_failure(args, summary)
+        print(f"cableplan: infeasible: {exc} (summary: {where})", file=sys.stderr)
+        return EXIT_INFEASIBLE
+    summary = summary_dict(plan)
+    if not plan.success:
+        where = _write_failure(args, summary)
+        print(f"cableplan: no feasible plan: {plan.status} (summary: {where})", file=sys.stderr)
+        return EXIT_INFEASIBLE
+    files, report = render_exports(plan, rate=args.rate, formats=("csv", "crazyswarm"))
+    files["plan.png"] = plan_figure_png(plan)
+    summary = summary_dict(plan, exports=report)
+    summary["wall_time_s"] = time.perf_counter() - t0
+    plan.save(args.out)
+    write_files(args.out, files, summary)
+    _say(args, f"cableplan: solved in {plan.info['solve_time_s']:.2f} s, "
+               f"{plan.info['iterations']} iterations, duration {plan.duration:.3f} s; "
+               f"wrote {args.out}")
+    return EXIT_OK
+
+
+def cmd_export(args) -> int:
+    from pathlib import Path
+
+    from .export.writer import render_exports, write_files
+    from .plan import load_plan
+    if args.rate <= 0:
+        raise ProblemError("--rate", "a positive rate in Hz", args.rate)
+    plan = load_plan(args.dir)
+    files, report = render_exports(plan, rate=args.rate, formats=(args.format,))
+    summary = None
+    f = Path(args.dir) / "summary.json"
+    try:
+        summary = json.loads(f.read_text())
+        summary.setdefault("exports", {}).update(report)
+    except (OSError, ValueError):
+        summary = None
+    write_files(args.dir, files, summary)
+    for name in sorted(files):
+        print(str(Path(args.dir) / name))
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="cableplan", description="Plan trajectories for quadrotors carrying "
                 "an elastic cable (flatness-based).")
@@ -99,6 +189,18 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("problem")
     c.add_argument("--json", action="store_true", help="one JSON object on stdout")
     c.set_defaults(func=cmd_check)
+    s = sub.add_parser("solve", help="plan and write DIR (robot CSVs, cable.csv, Crazyswarm "
+                       "polynomials, summary.json, problem.yaml, plan.png)")
+    s.add_argument("problem")
+    s.add_argument("--out", required=True, help="output directory")
+    s.add_argument("--rate", type=float, default=100.0, help="dense CSV rate in Hz (100)")
+    s.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    s.set_defaults(func=cmd_solve)
+    e = sub.add_parser("export", help="(re)write exports of a solved DIR without re-solving")
+    e.add_argument("dir")
+    e.add_argument("--format", required=True, choices=("crazyswarm", "csv", "npz"))
+    e.add_argument("--rate", type=float, default=100.0, help="dense CSV/NPZ rate in Hz (100)")
+    e.set_defaults(func=cmd_export)
     return p
 
 

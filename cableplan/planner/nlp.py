@@ -421,6 +421,7 @@ class Planner:
         Cm = np.asarray(self.C_fun(x, P))
         coeffs = {q: Cm[:, 3 * i:3 * i + 3] for i, q in enumerate(self.outputs)}
         info = {"status": stats.get("return_status", "unknown"), "ipopt_success": ok,
+                "ipopt_status": stats.get("return_status", "unknown"),
                 "iterations": int(stats.get("iter_count", -1)), "solve_time_s": solve_time,
                 "build_time_s": self.build_time_s, "objective": float(sol["f"]),
                 "snap": float(self.snap_fun(x, P)), "samples": self.N, "warm_start": bool(warm),
