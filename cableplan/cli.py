@@ -201,6 +201,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--format", required=True, choices=("crazyswarm", "csv", "npz"))
     e.add_argument("--rate", type=float, default=100.0, help="dense CSV/NPZ rate in Hz (100)")
     e.set_defaults(func=cmd_export)
+    from .sim.cli import register as register_simulate
+    register_simulate(sub)
     return p
 
 

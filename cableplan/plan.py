@@ -14,7 +14,6 @@ import numpy as np
 
 from .bspline import BSplineBasis
 from .errors import PlanFileError, ProblemError
-from .planner.constraints import FAMILIES
 
 __all__ = ["Plan", "load_plan", "dense_check"]
 
@@ -157,6 +156,7 @@ def load_plan(plan_dir) -> Plan:
 def dense_check(plan: Plan, factor: int | None = None, samples: int | None = None):
     """{family: largest violation} on a grid ``factor`` x denser than the collocation grid,
     plus ``binding``: the description of the worst limit (or None)."""
+    from .planner.constraints import FAMILIES  # here: the planner package imports this module
     prob = plan.problem
     factor = factor or prob.solver["dense_factor"]
     n = samples or max(factor * prob.solver["samples"], 200)

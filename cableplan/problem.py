@@ -358,7 +358,7 @@ def parse_problem(data: dict, source: str | None = None) -> Problem:
     init = s.get("init", "ruckig")
     if init not in ("ruckig", "toppra", "straight"):
         raise ProblemError("solver.init", "one of ruckig, toppra, straight", init)
-    seg = s.get("segments", 12)
+    seg = s.get("segments", "auto")
     solver = {"segments": seg if seg == "auto" else _int(seg, "solver.segments", lo=1, hi=200),
               "degree": deg,
               "samples": _int(s.get("samples", 80), "solver.samples", lo=4, hi=5000),

@@ -42,7 +42,8 @@ def resolve_segments(problem) -> tuple[int, int]:
     deg = problem.solver["degree"]
     deg = K + 1 if deg == "auto" else int(deg)
     seg = problem.solver["segments"]
-    seg = K + 13 if seg == "auto" else int(seg)
+    # auto: 12 intervals, or enough for 3 free control points when rest at both ends needs more
+    seg = max(12, K + 4) if seg == "auto" else int(seg)
     free = seg + deg - 2 * (K + 1)
     if free < 1:
         raise ProblemError("solver.segments", f"at least {2 * (K + 1) - deg + 1} B-spline "

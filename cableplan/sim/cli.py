@@ -1,0 +1,150 @@
+"""The ``cableplan simulate`` subcommand (SPEC section 2).
+
+``cableplan simulate DIR [--cable OTHER.yaml] [--feedback integral] [--ki K] ...`` loads the plan
+in DIR (``cableplan.plan.load_plan``), flies it in closed loop and writes DIR/sim/ (see
+:func:`cableplan.sim.output.write_sim`).  Wire it in with ``register(subparsers)``.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+from ..errors import ProblemError
+
+__all__ = ["register", "cmd_simulate", "load_true_system"]
+
+
+def _vec3(text: str, flag: str):
+    try:
+        v = [float(x) for x in text.replace(" ", "").split(",")]
+    except ValueError:
+        v = []
+    if len(v) != 3 or not all(math.isfinite(x) for x in v):
+        raise ProblemError(flag, "three numbers 'x,y,z'", text)
+    return v
+
+
+def _nonneg(v, flag: str, positive=False):
+    if v is None:
+        return None
+    if not math.isfinite(v) or v < 0 or (positive and v == 0):
+        raise ProblemError(flag, f"a number {'>' if positive else '>='} 0", v)
+    return v
+
+
+def load_true_system(path, planning):
+    """The planning system with its cable replaced by the ``cable:`` block of ``path``.
+
+    ``path`` is a problem file or any YAML file with a ``cable:`` block; the robots (and
+    gravity) of the plan are kept.  Raises ProblemError naming the key and what was expected.
+    """
+    from ..model import CableSystem
+    from ..problem import _read_yaml, parse_cable
+    data = _read_yaml(path)
+    if "cable" not in data:
+        raise ProblemError("cable", f"a 'cable:' block in {path}")
+    cab = parse_cable(data["cable"], key="cable", gravity=planning.gravity)
+    if cab["n"] != planning.n:
+        raise ProblemError("cable.points", f"{planning.n} points, as the planned cable (flat "
+                           "outputs and robots are numbered on it)", cab["n"])
+    if (cab["anchor"] is None) != (planning.anchor is None):
+        raise ProblemError("cable.anchor", "an anchor exactly when the planned cable has one "
+                           f"(planned: {'anchored' if planning.anchor else 'not anchored'})")
+    return CableSystem(masses=cab["masses"], rest_lengths=cab["rest_lengths"],
+                       stiffness=cab["stiffness"], damping=cab["damping"],
+                       robots=planning.robots, anchor=cab["anchor"], gravity=planning.gravity)
+
+
+def cmd_simulate(args) -> int:
+    from ..plan import load_plan
+    from .output import write_sim
+    from .simulate import simulate
+
+    ki = _nonneg(args.ki, "--ki")
+    dt = _nonneg(args.dt, "--dt", positive=True)
+    hold = _nonneg(args.hold, "--hold")
+    t_end = _nonneg(args.t_end, "--t-end", positive=True)
+    rate = _nonneg(args.rate, "--rate", positive=True)
+    motor_tau = _nonneg(args.motor_tau, "--motor-tau", positive=True)
+    noise = _nonneg(args.noise, "--noise")
+    gust = _nonneg(args.gust, "--gust")
+    gust_tau = _nonneg(args.gust_tau, "--gust-tau", positive=True)
+    wind = None
+    if args.wind is not None or gust:
+        wind = {"mean": _vec3(args.wind, "--wind") if args.wind else (0.0, 0.0, 0.0),
+                "gust_std": gust or 0.0, "gust_tau": gust_tau}
+    init = None
+    if args.initial_offset is not None:
+        init = {"robot_offset": _vec3(args.initial_offset, "--initial-offset")}
+    if not Path(args.dir).is_dir():
+        raise ProblemError("DIR", f"a plan directory written by 'cableplan solve'; no "
+                           f"directory {args.dir!r}")
+    plan = load_plan(args.dir)
+    true = load_true_system(args.cable, plan.system) if args.cable else None
+    if t_end is None:
+        t_end = plan.duration + (hold or 0.0)
+    feedback = None if args.feedback == "none" else args.feedback
+    try:
+        res = simulate(plan, true_system=true, feedback=feedback, ki=ki, dt=dt, t_end=t_end,
+                       wind=wind, noise=noise, initial_error=init, motor_tau=motor_tau,
+                       seed=args.seed, progress=not args.quiet)
+    except (ValueError, TypeError) as exc:
+        if isinstance(exc, ProblemError):
+            raise
+        raise ProblemError("simulate", str(exc)) from None
+    files = write_sim(res, args.dir, rate=rate, plots=not args.no_plots, animate=args.animate)
+    s = res.summary
+    if not args.quiet:
+        print(f"simulated {s['simulated_s']:.2f} s ({s['real_time_factor']:.1f}x real time), "
+              f"feedback {res.settings['feedback']}: output RMS {1e3 * s['output_rms_m']:.2f} "
+              f"mm, max {1e3 * s['output_max_m']:.2f} mm; robot RMS "
+              f"{1e3 * s['robot_rms_m']:.2f} mm; min tension {s['min_tension_N']:.4g} N; "
+              f"max thrust {s['max_thrust_N']:.4g} N")
+        print(f"wrote {Path(files['summary']).parent}")
+    if res.diverged:
+        print(f"cableplan: simulation diverged: {res.reason}", file=sys.stderr)
+    return 0
+
+
+def register(subparsers) -> argparse.ArgumentParser:
+    """Add the ``simulate`` subcommand to ``subparsers`` (of ``argparse``)."""
+    p = subparsers.add_parser(
+        "simulate", help="closed-loop simulation of a plan (full dynamics, Lee control, "
+        "optional cable-output feedback); writes DIR/sim/",
+        description="Fly the plan in DIR on the full cable + quadrotor dynamics with a "
+        "geometric (Lee) controller per robot; write DIR/sim/summary.json, trajectory.csv "
+        "and figures.")
+    p.add_argument("dir", metavar="DIR", help="plan directory written by 'cableplan solve'")
+    p.add_argument("--cable", metavar="OTHER.yaml", help="true cable (a problem file or a "
+                   "file with a 'cable:' block); robots kept from the plan")
+    p.add_argument("--feedback", choices=("none", "integral"), default="none",
+                   help="cable-output feedback (paper: integral on the flat outputs)")
+    p.add_argument("--ki", type=float, default=0.2, metavar="K",
+                   help="integral gain K_I of the output feedback, 1/s (default 0.2)")
+    p.add_argument("--hold", type=float, default=None, metavar="S",
+                   help="simulate S more seconds after the plan ends, reference at rest")
+    p.add_argument("--t-end", type=float, default=None, metavar="S",
+                   help="simulated time in s (default: the plan's duration + --hold)")
+    p.add_argument("--dt", type=float, default=1e-3, metavar="S",
+                   help="control and integration step in s (default 0.001)")
+    p.add_argument("--wind", metavar="FX,FY,FZ", help="constant wind force per cable point, N")
+    p.add_argument("--gust", type=float, default=None, metavar="STD",
+                   help="gust force std per point and axis, N (Ornstein-Uhlenbeck)")
+    p.add_argument("--gust-tau", type=float, default=1.0, metavar="S",
+                   help="gust correlation time in s (default 1)")
+    p.add_argument("--noise", type=float, default=None, metavar="STD",
+                   help="position measurement noise std in m (robots and outputs)")
+    p.add_argument("--initial-offset", metavar="DX,DY,DZ",
+                   help="initial position error of every robot, m")
+    p.add_argument("--motor-tau", type=float, default=None, metavar="S",
+                   help="first-order motor lag time constant in s (default none)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the noise and gusts")
+    p.add_argument("--rate", type=float, default=100.0, metavar="HZ",
+                   help="sample rate of trajectory.csv (default 100)")
+    p.add_argument("--animate", action="store_true", help="also write animation.gif")
+    p.add_argument("--no-plots", action="store_true", help="skip the PNG figures")
+    p.add_argument("--quiet", action="store_true", help="no progress bar, no summary line")
+    p.set_defaults(func=cmd_simulate)
+    return p
