@@ -43,7 +43,10 @@ def resolve_segments(problem) -> tuple[int, int]:
     deg = K + 1 if deg == "auto" else int(deg)
     seg = problem.solver["segments"]
     # auto: 12 intervals, or enough for 3 free control points when rest at both ends needs more
-    seg = max(12, K + 4) if seg == "auto" else int(seg)
+    # (3 free control points per coordinate); a prescribed path needs many more (12)
+    if seg == "auto":
+        seg = K + 13 if problem.path is not None else max(12, K + 4)
+    seg = int(seg)
     free = seg + deg - 2 * (K + 1)
     if free < 1:
         raise ProblemError("solver.segments", f"at least {2 * (K + 1) - deg + 1} B-spline "
@@ -124,10 +127,10 @@ class Planner:
         self.N = int(samples or problem.solver["samples"])
         self.tau = (np.arange(self.N) + 0.5) / self.N
         self.outputs = list(self.fm.outputs)
-        self.free_T = problem.free_duration
+        self.duration_free = problem.free_duration
         self.path = problem.path
         self.goal_free = problem.goal is None
-        if self.free_T and (problem.waypoints or self.path):
+        if self.duration_free and (problem.waypoints or self.path):
             raise ProblemError("task.duration", "a fixed duration with waypoints or a path "
                                "(their times are absolute)")
         self.families = [c(problem) for c in FAMILIES]
@@ -135,6 +138,8 @@ class Planner:
         self.progress = progress
         self._warm = None
         self._last = None
+        self._scale = None
+        self._exact = None
         self._build()
 
     # -- layout --------------------------------------------------------------------------------
@@ -144,9 +149,6 @@ class Planner:
         self.ix_goal = n
         if self.goal_free:
             n += 3 * nout
-        self.ix_s = n
-        if self.free_T:
-            n += 1
         return n
 
     def _build(self):
@@ -187,7 +189,7 @@ class Planner:
         start = ca.reshape(P[:3 * nout], 3, nout)
         goal = ca.reshape(P[3 * nout:6 * nout], 3, nout)
         yawp = P[6 * nout:6 * nout + nR]
-        s = X[self.ix_s] if self.free_T else P[6 * nout + nR]
+        s = P[6 * nout + nR]  # 1 / duration (a free duration is searched outside the NLP)
         self.npar = npar
         if self.goal_free:
             goal = ca.reshape(X[self.ix_goal:self.ix_goal + 3 * nout], 3, nout)
@@ -249,15 +251,17 @@ class Planner:
         self.instant_rows = (np.array(lb), np.array(ub))
         self.lbx = -np.inf * np.ones(nx)
         self.ubx = np.inf * np.ones(nx)
-        if self.free_T:
-            lo, hi = prob.duration_bounds
-            self.lbx[self.ix_s], self.ubx[self.ix_s] = 1.0 / hi, 1.0 / lo
-        self.solver = self._make_solver(warm=False)
+        # with the objective-only Hessian, a first attempt capped at 100 iterations; the
+        # exact-Hessian retry (see _solve_fixed) gets the full max_iter
+        cap = 100 if prob.solver["hessian"] == "objective" else None
+        self.solver = self._make_solver(warm=False, max_iter=min(cap or 10 ** 9,
+                                                                 prob.solver["max_iter"]))
         self.build_time_s = time.perf_counter() - t0
 
-    def _make_solver(self, warm: bool):
+    def _make_solver(self, warm: bool, max_iter: int | None = None, exact: bool = False):
         prob = self.problem
-        ipopt = {"print_level": 0, "max_iter": prob.solver["max_iter"], "tol": prob.solver["tol"],
+        ipopt = {"print_level": 0, "max_iter": max_iter or prob.solver["max_iter"],
+                 "tol": prob.solver["tol"],
                  "mu_strategy": "adaptive", "sb": "yes", "acceptable_tol": 1e-6}
         if warm:
             # measured on c1 (5 cm goal change): mu_init 1e-4 + adaptive took 14-19
@@ -266,7 +270,7 @@ class Planner:
                           "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6})
         opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False,
                 "expand": bool(prob.solver["expand"])}
-        if prob.solver["hessian"] == "objective":
+        if prob.solver["hessian"] == "objective" and not exact:
             # the snap/time/thrust objective's exact Hessian without the constraints' curvature:
             # convex, no regularization, and no second derivatives of the deep flatness chain
             # (measured: fewer iterations than the exact Hessian, each ~2x cheaper)
@@ -317,7 +321,7 @@ class Planner:
         else:
             T = T or float(np.mean(prob.duration_bounds))
             traj = straight_guess(tfit * T, T, start, goal)
-        if self.free_T:
+        if self.duration_free:
             lo, hi = prob.duration_bounds
             T = float(np.clip(T, lo, hi))
         if self.path is None:
@@ -345,8 +349,6 @@ class Planner:
                 C[q][r:r + self.nfree].ravel(order="F")
             if self.goal_free:
                 x[self.ix_goal + 3 * i: self.ix_goal + 3 * i + 3] = C[q][-1]
-        if self.free_T:
-            x[self.ix_s] = 1.0 / T
         return x
 
     def _params(self, start, goal, T):
@@ -362,13 +364,23 @@ class Planner:
 
     # -- solve ---------------------------------------------------------------------------------
     def solve(self, start: dict | None = None, goal: dict | None = None,
-              warm: bool | None = None, refine: int = 2, initial: Plan | None = None) -> Plan:
+              warm: bool | None = None, refine: int = 2, initial: Plan | None = None,
+              duration: float | None = None) -> Plan:
         """Solve for rest-to-rest motion between output positions ``start`` and ``goal``
         ({point: (3,)}; default: the problem's).  ``warm``: reuse the last solution as the
         initial point (default: when there is one).  ``refine``: re-solve up to this many
         times with twice the collocation instants when the dense check finds a violation.
         ``initial``: a plan whose splines are the initial point (instead of the init method).
+        ``duration``: solve for this duration (default: the problem's; with a free duration,
+        the duration is searched, see :meth:`_solve_free_time`).
         """
+        start, goal, hover = self._boundaries(start, goal)
+        if self.duration_free and duration is None:
+            return self._solve_free_time(start, goal, hover, refine)
+        T = float(duration or self.problem.duration)
+        return self._solve_fixed(start, goal, hover, T, warm, refine, initial)
+
+    def _boundaries(self, start, goal):
         prob = self.problem
         try:
             start = start or self.rest_outputs(prob.start)
@@ -381,30 +393,109 @@ class Planner:
             goal = {q: np.asarray(v, float) for q, v in goal.items()}
             self._check_rest(goal, "goal")
         hover = np.array([S0["robots"][r.name]["thrust"][0] for r in prob.system.robots])
+        return start, goal, hover
+
+    def _solve_free_time(self, start, goal, hover, refine):
+        """Free duration: search T on [min, max] with the fixed-duration NLP inside.
+
+        Shortening T scales the k-th derivative by T**-k (k up to 7 for body rates), so
+        letting IPOPT move T and the splines together diverged on c1_min_time (1000
+        iterations, infeasible); an outer search over T is robust: start from the init
+        method's duration (raised by 1.5x until feasible), bisect the feasibility edge
+        to 2 %, then a golden-section search of the objective between the edge and 2x it.
+        """
+        prob = self.problem
+        lo, hi = prob.duration_bounds
+        T0, _ = self._guess(start, goal, None)
+        trials, best = [], [None]
+        total = {"iterations": 0, "solve_time_s": 0.0}
+
+        search_solver = self._make_solver(warm=False, max_iter=min(150, prob.solver["max_iter"]))
+
+        def evaluate(T):
+            init = best[0]
+            plan = self._solve_fixed(start, goal, hover, T, False, 0, init, search_solver)
+            total["iterations"] += plan.info["iterations"]
+            total["solve_time_s"] += plan.info["solve_time_s"]
+            ok = plan.info.get("ipopt_success", False)
+            cost = plan.info["objective"] if ok else np.inf
+            trials.append({"duration_s": T, "feasible": bool(ok), "objective": cost
+                           if np.isfinite(cost) else None})
+            if ok and (best[0] is None or cost < best[0].info["objective"]):
+                best[0] = plan
+            return cost, plan
+
+        T = float(np.clip(T0, lo, hi))
+        cost, plan = evaluate(T)
+        while not np.isfinite(cost) and T < hi:
+            T = min(hi, 1.5 * T)
+            cost, plan = evaluate(T)
+        if not np.isfinite(cost):
+            plan.info.update(total, duration_search=trials)
+            return plan
+        feas, infeas = T, None
+        if lo < T:
+            c_lo, _ = evaluate(lo)
+            if np.isfinite(c_lo):
+                feas = lo
+            else:
+                infeas = lo
+                while feas - infeas > 0.02 * feas:
+                    mid = 0.5 * (feas + infeas)
+                    c_mid, _ = evaluate(mid)
+                    if np.isfinite(c_mid):
+                        feas = mid
+                    else:
+                        infeas = mid
+        # golden section on [feas, upper] when the objective rises again past the edge
+        # (snap/thrust weigh in); a time-dominated objective is minimal at the edge itself
+        a, b = feas, min(hi, 2.0 * feas)
+        c_edge = best[0].info["objective"]
+        if b > a * 1.02 and evaluate(min(hi, 1.05 * a))[0] < c_edge:
+            gr = (np.sqrt(5) - 1) / 2
+            c, d = b - gr * (b - a), a + gr * (b - a)
+            fc, fd = evaluate(c)[0], evaluate(d)[0]
+            while b - a > 0.02 * a:
+                if fc < fd:
+                    b, d, fd = d, c, fc
+                    c = b - gr * (b - a)
+                    fc = evaluate(c)[0]
+                else:
+                    a, c, fc = c, d, fd
+                    d = a + gr * (b - a)
+                    fd = evaluate(d)[0]
+        plan = best[0]
+        final = self._solve_fixed(start, goal, hover, plan.duration, False, refine, plan)
+        total["iterations"] += final.info["iterations"]
+        total["solve_time_s"] += final.info["solve_time_s"]
+        final.info.update(total, duration_search=trials)
+        return final
+
+    def _solve_fixed(self, start, goal, hover, T, warm, refine, initial, solver=None) -> Plan:
+        prob = self.problem
         warm = (self._last is not None) if warm is None else warm
-        T_fixed = prob.duration
         if warm and self._last is not None:
-            x0, lam_x, lam_g, scale = self._last
-            T_guess = T_fixed or 1.0 / x0[self.ix_s]
+            x0, lam_x, lam_g = self._last
             solver = self._warm or self._make_solver(warm=True)
             self._warm = solver
         else:
             if initial is not None:
-                T_guess, C0 = initial.duration, initial.coeffs
+                C0 = initial.coeffs
             else:
-                T_guess, C0 = self._guess(start, goal, T_fixed)
-            x0 = self._pack(C0, T_guess)
+                _, C0 = self._guess(start, goal, T)
+            x0 = self._pack(C0, T)
             lam_x = lam_g = None
-            solver = self.solver
-            Pn = self._params(start, goal if goal else {q: C0[q][-1] for q in self.outputs},
-                              T_guess)
-            scale = float(self.snap_fun(x0, Pn))
-            scale = scale if scale > 1e-12 else 1.0
-        T_par = T_fixed or T_guess
-        P = self._params(start, goal, T_par)
+            solver = solver or self.solver
+            if self._scale is None:
+                Pn = self._params(start, goal if goal else {q: C0[q][-1] for q in self.outputs},
+                                  T)
+                scale = float(self.snap_fun(x0, Pn))
+                self._scale = scale if scale > 1e-12 else 1.0
+        scale = self._scale
+        P = self._params(start, goal, T)
         ref = np.zeros((0,))
         if self.path is not None:
-            R = self._path_ref(start, self.tau * prob.duration)
+            R = self._path_ref(start, self.tau * T)
             ref = np.concatenate([R[q].T for q in self.path["points"]], axis=0).ravel(order="F")
         p_all = np.concatenate([P, [scale], hover, ref])
         args = dict(x0=x0, p=p_all, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
@@ -412,18 +503,32 @@ class Planner:
             args.update(lam_x0=lam_x, lam_g0=lam_g)
         t0 = time.perf_counter()
         sol = solver(**args)
-        solve_time = time.perf_counter() - t0
         stats = solver.stats()
-        x = np.asarray(sol["x"]).ravel()
         ok = bool(stats.get("success", False))
-        self._last = (x, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel(),
-                      scale) if ok else self._last
-        T = T_fixed if not self.free_T else 1.0 / x[self.ix_s]
+        iters = int(stats.get("iter_count", -1))
+        fallback = False
+        if not ok and prob.solver["hessian"] == "objective":
+            # the objective-only Hessian ignores the constraints' curvature; when IPOPT fails
+            # with it (seen on c3_obstacles: order 12, invalid numbers) retry with the exact one
+            if self._exact is None:
+                self._exact = self._make_solver(warm=False, exact=True)
+            args.pop("lam_x0", None)
+            args.pop("lam_g0", None)
+            args["x0"] = x0
+            sol = self._exact(**args)
+            stats = self._exact.stats()
+            ok = bool(stats.get("success", False))
+            iters += int(stats.get("iter_count", -1))
+            fallback = True
+        solve_time = time.perf_counter() - t0
+        x = np.asarray(sol["x"]).ravel()
+        if ok:
+            self._last = (x, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
         Cm = np.asarray(self.C_fun(x, P))
         coeffs = {q: Cm[:, 3 * i:3 * i + 3] for i, q in enumerate(self.outputs)}
         info = {"status": stats.get("return_status", "unknown"), "ipopt_success": ok,
                 "ipopt_status": stats.get("return_status", "unknown"),
-                "iterations": int(stats.get("iter_count", -1)), "solve_time_s": solve_time,
+                "iterations": iters, "solve_time_s": solve_time, "exact_hessian_fallback": fallback,
                 "build_time_s": self.build_time_s, "objective": float(sol["f"]),
                 "snap": float(self.snap_fun(x, P)), "samples": self.N, "warm_start": bool(warm),
                 "degree": self.degree, "segments": self.segments}
@@ -434,9 +539,11 @@ class Planner:
         violated = any(chk[k] > 0 for k in fam) or not chk["finite"]
         if ok and violated and refine > 0:
             finer = Planner(prob, samples=2 * self.N, progress=self.progress)
-            finer_plan = finer.solve(start, goal, warm=False, refine=refine - 1, initial=plan)
+            finer._scale = self._scale
+            finer_plan = finer._solve_fixed(start, goal, hover, T, False, refine - 1, plan)
             finer_plan.info["solve_time_s"] += solve_time
             finer_plan.info["iterations"] += plan.info["iterations"]
+            finer_plan.info["refined_from_samples"] = self.N
             return finer_plan
         if ok and not violated:
             plan.info.update(status="solved", success=True)
