@@ -211,6 +211,9 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
+    except BrokenPipeError:  # e.g. piped into head: not an error of ours
+        sys.stderr.close()
+        return EXIT_OK
     except ProblemError as exc:
         print(f"cableplan: error: {exc}", file=sys.stderr)
         return EXIT_INPUT

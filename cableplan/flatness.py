@@ -193,6 +193,14 @@ def _probe(system: CableSystem, scheme: Scheme):
     return w, tuple(sorted(needed))
 
 
+def _order_of(system: CableSystem, scheme: Scheme) -> int:
+    """Derivative order the robots' torques need with this scheme (a probe run)."""
+    w, _ = _probe(system, scheme)
+    lens = [len(FlatMap._attitude(w.thrust_vec[q], _dummy_yaw(), system.robot_at(q))["torque"])
+            for q in system.robot_points]
+    return _PROBE_LENGTH - min(lens)
+
+
 def candidate_schemes(system: CableSystem) -> list[Scheme]:
     out = []
     if system.anchor is not None:
@@ -220,8 +228,18 @@ def default_scheme(system: CableSystem) -> Scheme:
     if cls == "a":
         scheme = Scheme("anchor")
         if system.robot_at(system.n) is None:
+            # Result 1 needs a robot on point n.  A free last end may still be flat walking
+            # back from it to a robot and on to the anchor: not a default (outside Results
+            # 1-3), but named so the user can ask for it in outputs.points
+            hint = ""
+            try:
+                _, pts = _probe(system, Scheme("free_last"))
+                hint = (f"; outputs.points {list(pts)} would be flat, walking back from the "
+                        "free end")
+            except NotFlatError:
+                pass
             raise NotFlatError(f"class (a) needs a robot on the last point {system.n} "
-                               "(Result 1); it is a free end")
+                               f"(Result 1); it is a free end{hint}")
     elif cls == "b":
         scheme = Scheme("free_first") if system.robot_at(1) is None else Scheme("free_last")
     else:
@@ -238,8 +256,16 @@ def default_scheme(system: CableSystem) -> Scheme:
             runs.append(cur)
         runs = [r for r in runs if len(r) >= 2]
         if runs:
-            best = max(runs, key=len)  # first of the longest
-            i = best[0] + (len(best) - 2) // 2
+            # pairs nearest the middle of the longest stretch(es); ties go to the pair
+            # needing the lowest derivative order (c3 on 1, 5, 9: (3, 4) needs 10, (2, 3) 12)
+            longest = max(len(r) for r in runs)
+            cands = []
+            for r in runs:
+                if len(r) == longest:
+                    mid = (r[0] + r[-1]) / 2.0
+                    off = min(abs(i + 0.5 - mid) for i in r[:-1])
+                    cands += [i for i in r[:-1] if abs(i + 0.5 - mid) == off]
+            i = min(cands, key=lambda i: (_order_of(system, Scheme("pair", i)), i))
         else:  # no two consecutive free points: relax Result 3 (a pair with a robot)
             free = [q for q in range(1, system.n) if system.robot_at(q) is None]
             i = free[len(free) // 2] if free else system.n // 2
