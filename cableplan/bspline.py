@@ -76,8 +76,11 @@ class BSplineBasis:
             b = np.array([v for _, v in through]) - A @ C
             Af = A[:, free]
             nf = Gff.shape[0]
-            KKT = np.block([[Gff, Af.T], [Af, np.zeros((len(A), len(A)))]])
-            sol = np.linalg.lstsq(KKT, np.vstack([rhs, b]), rcond=None)[0]
+            # normalise the Gram block (its entries grow like (degree * segments)^(2 nu)):
+            # unscaled, lstsq's cut-off dropped the O(1) waypoint rows and missed them
+            gs = float(np.abs(Gff).max()) or 1.0
+            KKT = np.block([[Gff / gs, Af.T], [Af, np.zeros((len(A), len(A)))]])
+            sol = np.linalg.lstsq(KKT, np.vstack([rhs / gs, b]), rcond=None)[0]
             C[free] = sol[:nf]
         else:
             C[free] = np.linalg.solve(Gff, rhs)

@@ -46,6 +46,11 @@ def resolve_segments(problem) -> tuple[int, int]:
     # (3 free control points per coordinate); a prescribed path needs many more (12)
     if seg == "auto":
         seg = K + 13 if problem.path is not None else max(12, K + 4)
+        if problem.path is not None and problem.path["type"] in ("circle", "figure8"):
+            # a periodic curve needs knot spans well below its period (a basis function spans
+            # degree + 1 of them): on a1_circle, K + 13 = 21 intervals left 6-10 cm of error
+            # mid-circle; 3 (K + 1) + 13 = 40 leave about 1 cm
+            seg = 3 * (K + 1) + 13
     seg = int(seg)
     free = seg + deg - 2 * (K + 1)
     if free < 1:
@@ -410,11 +415,17 @@ class Planner:
         trials, best = [], [None]
         total = {"iterations": 0, "solve_time_s": 0.0}
 
-        search_solver = self._make_solver(warm=False, max_iter=min(150, prob.solver["max_iter"]))
+        # search solves are capped (an infeasible T must not cost 1000 iterations), the
+        # exact-Hessian retry too
+        cap = min(100, prob.solver["max_iter"])
+        search_solver = self._make_solver(warm=False, max_iter=cap)
+        exact_search = (self._make_solver(warm=False, max_iter=cap, exact=True)
+                        if prob.solver["hessian"] == "objective" else None)
 
         def evaluate(T):
             init = best[0]
-            plan = self._solve_fixed(start, goal, hover, T, False, 0, init, search_solver)
+            plan = self._solve_fixed(start, goal, hover, T, False, 0, init, search_solver,
+                                     fallback=exact_search)
             total["iterations"] += plan.info["iterations"]
             total["solve_time_s"] += plan.info["solve_time_s"]
             ok = plan.info.get("ipopt_success", False)
@@ -471,7 +482,10 @@ class Planner:
         final.info.update(total, duration_search=trials)
         return final
 
-    def _solve_fixed(self, start, goal, hover, T, warm, refine, initial, solver=None) -> Plan:
+    def _solve_fixed(self, start, goal, hover, T, warm, refine, initial, solver=None,
+                     fallback=True) -> Plan:
+        """One fixed-duration solve.  ``fallback``: True (retry with the exact Hessian when the
+        objective-Hessian solve fails), a solver to retry with, or None (no retry)."""
         prob = self.problem
         warm = (self._last is not None) if warm is None else warm
         if warm and self._last is not None:
@@ -506,20 +520,22 @@ class Planner:
         stats = solver.stats()
         ok = bool(stats.get("success", False))
         iters = int(stats.get("iter_count", -1))
-        fallback = False
-        if not ok and prob.solver["hessian"] == "objective":
+        used_exact = False
+        if not ok and fallback is not None and prob.solver["hessian"] == "objective":
             # the objective-only Hessian ignores the constraints' curvature; when IPOPT fails
             # with it (seen on c3_obstacles: order 12, invalid numbers) retry with the exact one
-            if self._exact is None:
-                self._exact = self._make_solver(warm=False, exact=True)
+            if fallback is True:
+                if self._exact is None:
+                    self._exact = self._make_solver(warm=False, exact=True)
+                fallback = self._exact
             args.pop("lam_x0", None)
             args.pop("lam_g0", None)
             args["x0"] = x0
-            sol = self._exact(**args)
-            stats = self._exact.stats()
+            sol = fallback(**args)
+            stats = fallback.stats()
             ok = bool(stats.get("success", False))
             iters += int(stats.get("iter_count", -1))
-            fallback = True
+            used_exact = True
         solve_time = time.perf_counter() - t0
         x = np.asarray(sol["x"]).ravel()
         if ok:
@@ -528,7 +544,7 @@ class Planner:
         coeffs = {q: Cm[:, 3 * i:3 * i + 3] for i, q in enumerate(self.outputs)}
         info = {"status": stats.get("return_status", "unknown"), "ipopt_success": ok,
                 "ipopt_status": stats.get("return_status", "unknown"),
-                "iterations": iters, "solve_time_s": solve_time, "exact_hessian_fallback": fallback,
+                "iterations": iters, "solve_time_s": solve_time, "exact_hessian_fallback": used_exact,
                 "build_time_s": self.build_time_s, "objective": float(sol["f"]),
                 "snap": float(self.snap_fun(x, P)), "samples": self.N, "warm_start": bool(warm),
                 "degree": self.degree, "segments": self.segments}
