@@ -44,7 +44,7 @@ def _eval(c: np.ndarray, s: np.ndarray, nu: int) -> np.ndarray:
 
 
 def fit_pieces(sample, t0: float, t1: float, yaw: float = 0.0, bounds=BOUNDS,
-               max_total: int = 4 * MAX_PIECES, grid: int = 60):
+               max_total: int = 4 * MAX_PIECES, grid: int = 200, safety: float = 0.9):
     """Adaptive degree-7 pieces of a robot's trajectory.
 
     ``sample(t) -> (N, 4, 3)``: position, velocity, acceleration, jerk at times t (exact).
@@ -60,7 +60,8 @@ def fit_pieces(sample, t0: float, t1: float, yaw: float = 0.0, bounds=BOUNDS,
         ref = sample(s)
         err = [np.abs(np.stack([_eval(c[i], s - a, nu) for i in range(3)], -1) - ref[:, nu]).max(1)
                for nu in range(3)]
-        rel = np.max([e / bnd for e, bnd in zip(err, bounds)], axis=0)
+        # fit to safety x the bounds: the check grid can miss a peak between its points
+        rel = np.max([e / (safety * bnd) for e, bnd in zip(err, bounds)], axis=0)
         return c, rel, s, [e.max() for e in err]
 
     cache = {}
