@@ -103,7 +103,7 @@ class Plan:
     # -- persistence ----------------------------------------------------------------------------
     def save(self, out_dir):
         """Write problem.yaml and plan.npz (enough for ``load_plan``)."""
-        from .export.files import atomic_write_bytes, atomic_write_text, problem_yaml_text
+        from .export.files import atomic_write_bytes, atomic_write_text, plain, problem_yaml_text
         out = Path(out_dir)
         atomic_write_text(out / "problem.yaml", problem_yaml_text(self.problem))
         import io
@@ -112,20 +112,8 @@ class Plan:
                  duration=self.duration, points=np.array(sorted(self.coeffs)),
                  coeffs=np.stack([self.coeffs[q] for q in sorted(self.coeffs)]),
                  yaw_names=np.array(list(self.yaw)), yaw=np.array(list(self.yaw.values())),
-                 info=json.dumps(_jsonable(self.info)))
+                 info=json.dumps(plain(self.info)))
         atomic_write_bytes(out / "plan.npz", buf.getvalue())
-
-
-def _jsonable(d):
-    if isinstance(d, dict):
-        return {str(k): _jsonable(v) for k, v in d.items()}
-    if isinstance(d, (list, tuple)):
-        return [_jsonable(v) for v in d]
-    if isinstance(d, np.ndarray):
-        return d.tolist()
-    if isinstance(d, np.generic):
-        return d.item()
-    return d
 
 
 def load_plan(plan_dir) -> Plan:

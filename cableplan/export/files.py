@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-__all__ = ["atomic_write_text", "atomic_write_bytes", "problem_yaml_text"]
+__all__ = ["atomic_write_text", "atomic_write_bytes", "problem_yaml_text", "plain"]
 
 
 def atomic_write_bytes(path, data: bytes):
@@ -31,13 +31,14 @@ def atomic_write_text(path, text: str):
     atomic_write_bytes(path, text.encode())
 
 
-def _plain(x):
+def plain(x):
+    """Plain Python containers/numbers of numpy data (for YAML and JSON)."""
     if isinstance(x, dict):
-        return {(_plain(k) if not isinstance(k, str) else k): _plain(v) for k, v in x.items()}
+        return {(plain(k) if not isinstance(k, str) else k): plain(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_plain(v) for v in x]
+        return [plain(v) for v in x]
     if isinstance(x, np.ndarray):
-        return _plain(x.tolist())
+        return plain(x.tolist())
     if isinstance(x, np.generic):
         return x.item()
     return x
@@ -46,4 +47,4 @@ def _plain(x):
 def problem_yaml_text(problem) -> str:
     """The problem as read (so the directory alone reproduces the run)."""
     header = f"# problem as solved by cableplan (source: {problem.source})\n"
-    return header + yaml.safe_dump(_plain(problem.raw), sort_keys=False)
+    return header + yaml.safe_dump(plain(problem.raw), sort_keys=False)
