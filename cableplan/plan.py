@@ -15,7 +15,7 @@ import numpy as np
 from .bspline import BSplineBasis
 from .errors import PlanFileError, ProblemError
 
-__all__ = ["Plan", "load_plan", "dense_check"]
+__all__ = ["Plan", "load_plan", "dense_check", "constant_yaw_derivs"]
 
 
 class Plan:
@@ -74,12 +74,7 @@ class Plan:
                 v = self.basis.evaluate(C, tau, k) * T ** (-k)
                 d[k] = v if k == 0 else v * inside[:, None]
             pts[q] = d
-        yaws = {}
-        for nm, y in self.yaw.items():
-            d = np.zeros((K + 1, t.size))
-            d[0] = y
-            yaws[nm] = d
-        return pts, yaws
+        return pts, constant_yaw_derivs(self.yaw, K, t.size)
 
     def sample(self, t) -> dict:
         """Every quantity at times t (see FlatMap.evaluate for the layout), plus ``t``."""
@@ -114,6 +109,16 @@ class Plan:
                  yaw_names=np.array(list(self.yaw)), yaw=np.array(list(self.yaw.values())),
                  info=json.dumps(plain(self.info)))
         atomic_write_bytes(out / "plan.npz", buf.getvalue())
+
+
+def constant_yaw_derivs(yaw: dict, order: int, n: int) -> dict:
+    """{robot: (order+1, n)} derivatives of constant yaws (value, then zeros)."""
+    out = {}
+    for nm, y in yaw.items():
+        d = np.zeros((order + 1, n))
+        d[0] = y
+        out[nm] = d
+    return out
 
 
 def load_plan(plan_dir) -> Plan:

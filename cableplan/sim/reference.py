@@ -18,6 +18,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.polynomial import Polynomial
 
+from ..plan import constant_yaw_derivs
+
 __all__ = ["AnalyticReference", "smoothstep"]
 
 
@@ -66,12 +68,7 @@ class AnalyticReference:
             d = (self.goal[q] - self.start[q])[None, None, :] * S[:, :, None]
             d[0] += self.start[q]
             pts[q] = d
-        yaws = {}
-        for nm, y in self.yaw.items():
-            d = np.zeros((K + 1, t.size))
-            d[0] = y
-            yaws[nm] = d
-        return pts, yaws
+        return pts, constant_yaw_derivs(self.yaw, K, t.size)
 
     def sample(self, t) -> dict:
         t = np.atleast_1d(np.asarray(t, float))
