@@ -27,6 +27,7 @@ class BSplineBasis:
         self.knots = np.concatenate([np.zeros(p), inner, np.ones(p)])
         self.size = self.segments + p
         self._eye = BSpline(self.knots, np.eye(self.size), p, extrapolate=False)
+        self._last = (None, None)  # the last grid's derivative matrices (dense checks repeat it)
 
     def matrix(self, tau, nu: int = 0) -> np.ndarray:
         """(N, size) values of the ``nu``-th tau-derivative of every basis function."""
@@ -35,6 +36,14 @@ class BSplineBasis:
             return np.zeros((tau.size, self.size))
         M = self._eye(tau, nu=nu)
         return np.nan_to_num(M)
+
+    def derivative_matrices(self, tau, order: int) -> list[np.ndarray]:
+        """``[matrix(tau, k) for k = 0..order]``, remembered for the last grid asked."""
+        tau = np.ascontiguousarray(np.atleast_1d(np.asarray(tau, float)))
+        key = (tau.tobytes(), order)
+        if self._last[0] != key:
+            self._last = (key, [self.matrix(tau, k) for k in range(order + 1)])
+        return self._last[1]
 
     def taylor_matrices(self, tau, order: int) -> list[np.ndarray]:
         """``[B_k(tau) / k!]`` for k = 0..order: Taylor coefficients in tau of the spline."""

@@ -32,7 +32,8 @@ from .errors import NotFlatError
 from .jets import Jet, constant, cross, dot, sin_cos, stack3, unit
 from .model import CableSystem
 
-__all__ = ["Scheme", "FlatMap", "candidate_schemes", "default_scheme", "scheme_for_outputs"]
+__all__ = ["Scheme", "FlatMap", "ParametricSystem", "candidate_schemes", "default_scheme",
+           "scheme_for_outputs"]
 
 _PROBE_LENGTH = 40
 
@@ -335,7 +336,7 @@ class FlatMap:
         return self.system.system_class
 
     # -- the map on jets --------------------------------------------------------------------
-    def jets(self, points: dict, yaws: dict) -> dict:
+    def jets(self, points: dict, yaws: dict, system=None) -> dict:
         """Apply the map to jets.
 
         Parameters
@@ -346,22 +347,29 @@ class FlatMap:
 
         Returns a dict with ``P`` {point: Jet}, ``F`` {segment: Jet} (force of segment s on
         point s), ``tension`` {segment: scalar Jet}, ``robots`` {name: dict of jets}.
+
+        ``system``: a :class:`ParametricSystem` of this map's system, to keep the cable's and
+        robots' numbers symbolic (CasADi coefficients only).
         """
         sym = any(isinstance(j.c[0], (ca.SX, ca.MX)) for j in points.values())
-        g = self.system.gravity
-        if sym:
+        system = system or self.system
+        g = system.gravity
+        if isinstance(system, ParametricSystem):
+            gvec = ca.vertcat(0.0, 0.0, g)
+            anchor = system.anchor.position if system.anchor is not None else None
+        elif sym:
             gvec = ca.DM([0.0, 0.0, g])
-            anchor = (ca.DM(list(self.system.anchor.position))
-                      if self.system.anchor is not None else None)
+            anchor = (ca.DM(list(system.anchor.position))
+                      if system.anchor is not None else None)
         else:
             gvec = np.array([[0.0], [0.0], [g]])
-            anchor = (np.asarray(self.system.anchor.position, float).reshape(3, 1)
-                      if self.system.anchor is not None else None)
+            anchor = (np.asarray(system.anchor.position, float).reshape(3, 1)
+                      if system.anchor is not None else None)
 
         def get_point(q):
             return points[q]
 
-        w = _Walk(self.system, get_point, gvec, anchor).run(self.scheme)
+        w = _Walk(system, get_point, gvec, anchor).run(self.scheme)
         tension = {}
         for s, f in w.F.items():
             # tension magnitude |F| (the walk stays on the stretched branch) - signed via
@@ -369,7 +377,8 @@ class FlatMap:
             d = w.P[s + 1] - w.P[s]
             tension[s] = (dot(d, d).power(0.5) - w._l(s)) * w._k(s)
         robots = {}
-        for q, r in self._robots():
+        for q in system.robot_points:
+            r = system.robot_at(q)
             robots[r.name] = self._attitude(w.thrust_vec[q], yaws[r.name], r)
             robots[r.name]["point"] = q
         return {"P": w.P, "F": w.F, "tension": tension, "robots": robots}
@@ -387,8 +396,10 @@ class FlatMap:
         wz = dot(yb, xb.deriv())
         omega = stack3(wx, wy, wz)
         alpha = omega.deriv()
-        J = np.asarray(robot.inertia, float).reshape(3, 1)
-        if isinstance(omega.c[0], (ca.SX, ca.MX)):
+        J = robot.inertia
+        if not isinstance(J, (ca.SX, ca.MX)):
+            J = np.asarray(J, float).reshape(3, 1)
+        if isinstance(omega.c[0], (ca.SX, ca.MX)) and not isinstance(J, (ca.SX, ca.MX)):
             J = ca.DM(J)
         Jw = omega * J
         torque = alpha * J + cross(omega, Jw)
@@ -508,6 +519,86 @@ class FlatMap:
         for q in self.outputs:
             derivs[q][0, 0] = np.asarray(output_positions[q], float)
         return self.evaluate(derivs)
+
+
+class ParametricSystem:
+    """A cable system's structure (points, robots, anchor, names) with its numbers (masses,
+    damping, stiffness, rest lengths, gravity, robot masses and inertias, anchor) as one CasADi
+    SX vector ``theta``: code generated from it serves every cable of the same topology, so
+    a compiled library is reused when only numbers change.  :meth:`values` gives the numbers
+    of a concrete :class:`CableSystem` in ``theta``'s order."""
+
+    def __init__(self, system: CableSystem):
+        self.structure = system
+        n, robots = system.n, system.robots
+        sizes = [("masses", n), ("damping", n), ("stiffness", n - 1), ("rest_lengths", n - 1),
+                 ("gravity", 1), ("robot_mass", len(robots)), ("inertia", 3 * len(robots))]
+        if system.anchor is not None:
+            sizes += [("anchor_position", 3), ("anchor_stiffness", 1), ("anchor_rest", 1)]
+        self._sizes = sizes
+        self.theta = ca.SX.sym("theta", sum(k for _, k in sizes))
+        parts, off = {}, 0
+        for name, k in sizes:
+            parts[name] = self.theta[off:off + k]
+            off += k
+        self.n = n
+        self.masses = [parts["masses"][i] for i in range(n)]
+        self.damping = [parts["damping"][i] for i in range(n)]
+        self.stiffness = [parts["stiffness"][i] for i in range(n - 1)]
+        self.rest_lengths = [parts["rest_lengths"][i] for i in range(n - 1)]
+        self.gravity = parts["gravity"][0]
+        self.robots = [_SymRobot(r.name, r.point, parts["robot_mass"][j],
+                                 parts["inertia"][3 * j:3 * j + 3])
+                       for j, r in enumerate(robots)]
+        self.anchor = None
+        if system.anchor is not None:
+            self.anchor = _SymAnchor(parts["anchor_position"], parts["anchor_stiffness"][0],
+                                     parts["anchor_rest"][0])
+
+    @property
+    def robot_points(self):
+        return self.structure.robot_points
+
+    @property
+    def system_class(self):
+        return self.structure.system_class
+
+    def robot_at(self, point: int):
+        for r in self.robots:
+            if r.point == point:
+                return r
+        return None
+
+    def point_mass_total(self, point: int):
+        r = self.robot_at(point)
+        return self.masses[point - 1] + (r.mass if r is not None else 0.0)
+
+    def values(self, system: CableSystem) -> np.ndarray:
+        """``theta``'s numbers for ``system`` (same topology as the structure)."""
+        v = [system.masses, system.damping, system.stiffness, system.rest_lengths,
+             [system.gravity], [r.mass for r in system.robots],
+             np.concatenate([np.asarray(r.inertia, float) for r in system.robots])]
+        if system.anchor is not None:
+            a = system.anchor
+            v += [np.asarray(a.position, float), [a.stiffness], [a.rest_length]]
+        out = np.concatenate([np.asarray(x, float).ravel() for x in v])
+        assert out.size == self.theta.numel()
+        return out
+
+
+@dataclass(frozen=True)
+class _SymRobot:
+    name: str
+    point: int
+    mass: object
+    inertia: object
+
+
+@dataclass(frozen=True)
+class _SymAnchor:
+    position: object
+    stiffness: object
+    rest_length: object
 
 
 def _dummy_yaw():

@@ -578,14 +578,6 @@ def _step_function(n: int, substeps: int, n_damp: int):
                        ["x", "u", "theta", "q"], ["x_next"])
 
 
-def _cache_dir() -> Path:
-    env = os.environ.get("CABLEPLAN_CACHE")
-    if env:
-        return Path(env)
-    xdg = os.environ.get("XDG_CACHE_HOME")
-    return (Path(xdg) if xdg else Path.home() / ".cache") / "cableplan"
-
-
 _STEPS: dict = {}
 
 
@@ -613,37 +605,10 @@ def _step(n: int, substeps: int, n_damp: int, compile: bool = True):
 
 
 def _compile(f):
-    import hashlib
-    import shutil
-    import subprocess
+    from .compiled import compile_functions
 
-    import casadi as ca
-
-    cc = os.environ.get("CC") or shutil.which("gcc") or shutil.which("cc")
-    if not cc:
-        raise RuntimeError("no C compiler (gcc/cc) on PATH")
-    with tempfile.TemporaryDirectory() as tmp:
-        src = Path(tmp) / f"{f.name()}.c"
-        cg = ca.CodeGenerator(src.name)
-        cg.add(f)
-        cg.add(f.reverse(1))
-        code = cg.dump()
-        flags = ["-O1", "-fPIC", "-shared"]
-        digest = hashlib.sha1((code + " ".join(flags) + ca.__version__).encode()).hexdigest()
-        cache = _cache_dir()
-        lib = cache / f"{f.name()}_{digest[:16]}.so"
-        if not lib.is_file():
-            cache.mkdir(parents=True, exist_ok=True)
-            src.write_text(code)
-            tmp_lib = Path(tmp) / "lib.so"
-            t0 = time.perf_counter()
-            subprocess.run([cc, *flags, str(src), "-o", str(tmp_lib), "-lm"], check=True,
-                           capture_output=True, timeout=600)
-            tmp_dst = cache / f".{lib.name}.{os.getpid()}.tmp"
-            shutil.copyfile(tmp_lib, tmp_dst)
-            os.replace(tmp_dst, lib)
-            log.info("identify: compiled %s in %.1f s", lib.name, time.perf_counter() - t0)
-    return ca.external(f.name(), str(lib))
+    rev = f.reverse(1)
+    return compile_functions(f.name(), [f, rev])[f.name()]
 
 
 # ============================================================================================

@@ -67,11 +67,12 @@ class Plan:
         T = self.duration
         tau = np.clip(t / T, 0.0, 1.0)
         inside = (t >= 0) & (t <= T)
+        M = self.basis.derivative_matrices(tau, K)
         pts = {}
         for q, C in self.coeffs.items():
             d = np.zeros((K + 1, t.size, 3))
             for k in range(K + 1):
-                v = self.basis.evaluate(C, tau, k) * T ** (-k)
+                v = (M[k] @ C) * T ** (-k)
                 d[k] = v if k == 0 else v * inside[:, None]
             pts[q] = d
         return pts, constant_yaw_derivs(self.yaw, K, t.size)
@@ -152,7 +153,7 @@ def dense_check(plan: Plan, factor: int | None = None, samples: int | None = Non
     from .planner.constraints import FAMILIES  # here: the planner package imports this module
     prob = plan.problem
     factor = factor or prob.solver["dense_factor"]
-    n = samples or max(factor * prob.solver["samples"], 200)
+    n = samples or max(factor * int(plan.info.get("samples", prob.solver["samples"])), 200)
     t = np.linspace(0.0, plan.duration, n)
     S = plan.sample(t)
     out, worst = {}, (0.0, None)

@@ -351,7 +351,7 @@ def parse_problem(data: dict, source: str | None = None) -> Problem:
                  for k, d in (("snap", 1.0), ("time", 0.0), ("thrust", 0.0))}
     s = data.get("solver") or {}
     _keys(s, "solver", ("segments", "degree", "samples", "max_iter", "init", "dense_factor",
-                        "tol", "hessian", "expand"))
+                        "tol", "hessian", "expand", "compile"))
     deg = s.get("degree", "auto")
     if deg != "auto":
         deg = _int(deg, "solver.degree", lo=flatmap.order + 1)
@@ -367,11 +367,14 @@ def parse_problem(data: dict, source: str | None = None) -> Problem:
               "dense_factor": _int(s.get("dense_factor", 10), "solver.dense_factor", lo=10),
               "tol": _num(s.get("tol", 1e-8), "solver.tol", lo=0, lo_open=True),
               "hessian": s.get("hessian", "objective"),
-              "expand": s.get("expand", False)}
+              "expand": s.get("expand", False),
+              "compile": s.get("compile", "auto")}
     if solver["hessian"] not in ("objective", "exact"):
         raise ProblemError("solver.hessian", "objective or exact", solver["hessian"])
     if not isinstance(solver["expand"], bool):
         raise ProblemError("solver.expand", "true or false", solver["expand"])
+    if not (isinstance(solver["compile"], bool) or solver["compile"] == "auto"):
+        raise ProblemError("solver.compile", "auto, true or false", solver["compile"])
     prob = Problem(
         name=name, system=system, outputs=flatmap.outputs, duration=duration,
         duration_bounds=bounds, start=start, goal=goal, yaw=yaw, waypoints=waypoints, path=path,

@@ -8,22 +8,34 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import statistics
+import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from cableplan.planner import Planner
-from cableplan.problem import load_problem
+from cableplan.problem import parse_problem
 
 ROOT = Path(__file__).resolve().parents[1]
 FAMILIES = ("thrust", "tilt", "tension", "collision", "separation", "floor", "body_rate")
 
 
-def bench_problem(path: Path, repeats: int) -> dict:
-    prob = load_problem(path)
+def _load(path: Path, compile_mode):
+    d = yaml.safe_load(path.read_text())
+    d.setdefault("solver", {})["compile"] = compile_mode
+    return parse_problem(d, source=str(path))
+
+
+def bench_problem(path: Path, repeats: int, interpreted: bool) -> dict:
+    prob = _load(path, True)  # wait for gcc: the cache is empty at the start of the benchmark
+    t0 = time.perf_counter()
+    Planner(prob)
+    first_build = time.perf_counter() - t0
     times, builds, plan = [], [], None
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -31,32 +43,48 @@ def bench_problem(path: Path, repeats: int) -> dict:
         builds.append(time.perf_counter() - t0)
         plan = pl.solve()
         times.append(plan.info["solve_time_s"])
+    vm = []
+    if interpreted:
+        prob_vm = _load(path, False)
+        for _ in range(repeats):
+            vm.append(Planner(prob_vm).solve().info["solve_time_s"])
     chk = plan.info["check"]
     return {"problem": path.stem, "class": prob.system.system_class, "n": prob.system.n,
             "robots": len(prob.system.robots), "derivative_order": prob.flatmap.order,
             "samples": plan.info["samples"], "status": plan.status,
             "solve_time_median_s": statistics.median(times), "solve_times_s": times,
+            "interpreted_solve_median_s": statistics.median(vm) if vm else None,
             "build_time_median_s": statistics.median(builds),
+            "first_build_with_compile_s": first_build,
             "iterations": plan.info["iterations"], "objective": plan.info["objective"],
             "duration_s": plan.duration, "max_violation": max(chk[k] for k in FAMILIES),
             "check": {k: chk[k] for k in FAMILIES}}
 
 
 def bench_warm(path: Path, repeats: int) -> dict:
-    prob = load_problem(path)
+    prob = _load(path, True)
     pl = Planner(prob)
     cold = pl.solve()
     goal = pl.rest_outputs(prob.goal)
     moved = {q: v + np.array([0.05, 0.0, 0.0]) for q, v in goal.items()}
-    times, iters, ok = [], [], []
-    for k in range(repeats):
+    times, totals, iters, ok, methods = [], [], [], [], []
+    for k in range(repeats + 1):
+        t0 = time.perf_counter()
         plan = pl.solve(goal=moved if k % 2 == 0 else goal, warm=True)
+        total = time.perf_counter() - t0
+        if k == 0:  # the first one also builds the SQP solver
+            first = {"solve_s": plan.info["solve_time_s"], "total_s": total}
+            continue
         times.append(plan.info["solve_time_s"])
+        totals.append(total)
         iters.append(plan.info["iterations"])
+        methods.append(plan.info["method"])
         ok.append(plan.success)
     return {"problem": path.stem, "cold_solve_s": cold.info["solve_time_s"],
             "warm_solve_median_s": statistics.median(times), "warm_solve_times_s": times,
-            "warm_iterations": iters, "all_solved": all(ok)}
+            "warm_total_median_s": statistics.median(totals),
+            "first_warm": first, "warm_iterations": iters, "methods": methods,
+            "all_solved": all(ok)}
 
 
 def main():
@@ -70,9 +98,11 @@ def main():
         want = set(args.problems.split(","))
         files = [f for f in files if f.stem in want]
     rows = []
+    os.environ["CABLEPLAN_CACHE"] = tempfile.mkdtemp(prefix="cableplan-bench-")
     for f in files:
-        reps = args.repeats if f.stem not in ("c1_min_time", "c3_obstacles") else max(1, args.repeats // 2)
-        rows.append(bench_problem(f, reps))
+        slow = f.stem in ("c1_min_time", "c3_obstacles")
+        reps = args.repeats if not slow else max(1, args.repeats // 2)
+        rows.append(bench_problem(f, reps, interpreted=not slow))
         print(json.dumps({k: rows[-1][k] for k in ("problem", "status", "solve_time_median_s",
                                                      "iterations")}), flush=True)
     warm = bench_warm(ROOT / "problems" / "c1_rest_to_rest.yaml", args.repeats)
@@ -84,18 +114,27 @@ def main():
     (res / "planner_benchmark.json").write_text(json.dumps(out, indent=2) + "\n")
     lines = ["# Planner benchmark", "",
              f"{out['date']}, {out['machine']['cpus']} cores, medians of repeated cold solves "
-             "(NLP build excluded, reported apart).", "",
-             "| problem | class | n | order | samples | status | solve median s | build s | "
-             "iterations | duration s | max dense violation |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "(NLP build excluded, reported apart).  *solve s*: with the constraint Jacobian "
+             "compiled to C (cached); *interpreted s*: solver.compile false; *first build s*: "
+             "the NLP build including gcc on an empty cache (once per topology).", "",
+             "| problem | class | n | order | samples | status | solve median s | "
+             "interpreted s | build s | first build s | iterations | duration s | "
+             "max dense violation |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
+        vm = (f"{r['interpreted_solve_median_s']:.3f}"
+              if r["interpreted_solve_median_s"] is not None else "-")
         lines.append(f"| {r['problem']} | {r['class']} | {r['n']} | {r['derivative_order']} | "
-                     f"{r['samples']} | {r['status']} | {r['solve_time_median_s']:.3f} | "
-                     f"{r['build_time_median_s']:.2f} | {r['iterations']} | {r['duration_s']:.3f} | "
-                     f"{r['max_violation']:.2g} |")
-    lines += ["", f"Warm re-solve of c1_rest_to_rest after a 5 cm goal change: median "
-              f"{warm['warm_solve_median_s'] * 1e3:.0f} ms ({warm['warm_iterations']} iterations; "
-              f"cold {warm['cold_solve_s']:.3f} s)."]
+                     f"{r['samples']} | {r['status']} | {r['solve_time_median_s']:.3f} | {vm} | "
+                     f"{r['build_time_median_s']:.2f} | {r['first_build_with_compile_s']:.1f} | "
+                     f"{r['iterations']} | {r['duration_s']:.3f} | {r['max_violation']:.2g} |")
+    lines += ["", f"Warm re-solve of c1_rest_to_rest after a 5 cm goal change (alternating "
+              f"goals, SQP from the previous solution): median "
+              f"{warm['warm_solve_median_s'] * 1e3:.1f} ms solver time, "
+              f"{warm['warm_total_median_s'] * 1e3:.1f} ms including the dense check "
+              f"({warm['warm_iterations']} iterations, methods {sorted(set(warm['methods']))}; "
+              f"the first re-solve, which also builds the SQP: "
+              f"{warm['first_warm']['total_s'] * 1e3:.0f} ms; cold {warm['cold_solve_s']:.3f} s)."]
     (res / "planner_benchmark.md").write_text("\n".join(lines) + "\n")
 
 

@@ -511,6 +511,48 @@ def test_casadi_function_matches_evaluate(name):
                                    rtol=0, atol=1e-10)
 
 
+@pytest.mark.parametrize("name", CASE_NAMES)
+def test_parametric_system_matches_evaluate(name):
+    """The map with the system's numbers as symbols (ParametricSystem, what the planner
+    compiles) equals the numeric map once those symbols get the numbers; and other numbers
+    (a heavier, stiffer cable) give other results."""
+    from cableplan.flatness import ParametricSystem
+
+    case = get_case(name)
+    s, fm = case.system, case.flatmap
+    ps = ParametricSystem(s)
+    y = ca.SX.sym("y", fm.symbolic_inputs())
+    pts, yaws = fm.unpack(y)
+    J = fm.jets(pts, yaws, system=ps)
+    rob = [J["robots"][r.name] for r in s.robots]
+    segs = ([0] if s.anchor is not None else []) + list(range(1, s.n))
+    f = ca.Function("pm", [y, ps.theta], [
+        ca.vertcat(*[R["thrust"].c[0] for R in rob]),
+        ca.vertcat(*[R["torque"].c[0] for R in rob]),
+        ca.vertcat(*[J["tension"][g].c[0] for g in segs]),
+        ca.vertcat(*[J["P"][q].c[0] for q in range(1, s.n + 1)])])
+    t = np.array([0.0, 0.37, 1.21])
+    traj, ev = _traj(case, t=t)
+    theta = ps.values(s)
+    for i, ti in enumerate(t):
+        thrust, torque, tension, points = (np.asarray(v).ravel()
+                                           for v in f(_pack(fm, traj, ti), theta))
+        for j, r in enumerate(s.robots):
+            R = ev["robots"][r.name]
+            np.testing.assert_allclose(thrust[j], R["thrust"][i], rtol=1e-10)
+            np.testing.assert_allclose(torque[3 * j:3 * j + 3], R["torque"][i], rtol=1e-8,
+                                       atol=1e-12)
+        np.testing.assert_allclose(tension, ev["tension"][i], rtol=1e-10, atol=1e-13)
+        np.testing.assert_allclose(points, ev["p"][i].ravel(), rtol=0, atol=1e-10)
+    other = s.with_cable(masses=1.3 * s.masses, stiffness=1.2 * s.stiffness)
+    th2 = np.asarray(f(_pack(fm, traj, t[1]), ps.values(other))[0]).ravel()
+    pts1, yaws1 = traj.derivs([t[1]])
+    ev2 = FlatMap(other, outputs=fm.outputs).evaluate(pts1, yaws1)
+    np.testing.assert_allclose(th2, [ev2["robots"][r.name]["thrust"][0] for r in s.robots],
+                               rtol=1e-10)
+    assert np.abs(th2 - [ev["robots"][r.name]["thrust"][1] for r in s.robots]).max() > 1e-4
+
+
 def test_casadi_function_select():
     fm = get_case("c1").flatmap
     f = fm.casadi_function(select=["thrust", "tension"])

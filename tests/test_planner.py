@@ -309,6 +309,38 @@ def test_c1_warm_resolve_after_goal_change(c1):
     d = np.abs(plan2.sample(np.array([plan2.duration]))["p"]
                - plan.sample(np.array([plan.duration]))["p"]).max()
     assert 0.03 < d < 0.07
+    # the warm re-solve is the SQP from the previous solution (IPOPT only as its fallback),
+    # and it finds the optimum a cold IPOPT solve of the moved goal finds
+    assert plan2.info["method"] == "sqp", plan2.info["method"]
+    assert plan2.info["iterations"] <= 6
+    cold = Planner(prob).solve(goal=goal)
+    assert cold.info["method"] == "ipopt" and cold.success
+    assert plan2.info["snap"] == pytest.approx(cold.info["snap"], rel=1e-6)  # unscaled
+    for q in plan2.coeffs:
+        np.testing.assert_allclose(plan2.coeffs[q], cold.coeffs[q], atol=1e-5)
+    # and back: the original goal again
+    plan3 = planner.solve()
+    assert plan3.info["method"] == "sqp" and plan3.success
+    assert plan3.info["snap"] == pytest.approx(plan.info["snap"], rel=1e-6)
+
+
+def test_c1_with_other_numbers_solves_against_its_own_physics():
+    """Moved/resized obstacle and a stiffer, heavier cable: the same compiled code (numbers are
+    NLP parameters) plans for the new numbers, checked with the physics of this file."""
+    _, base, _ = solved("c1_rest_to_rest")
+    d = raw("c1_rest_to_rest")
+    d["cable"]["stiffness"] = [1.2 * k for k in d["cable"]["stiffness"]]
+    d["robots"][1]["mass"] = 0.034
+    d["constraints"]["obstacles"][0].update(center=[0.72, -0.03, 0.5], radius=0.13)
+    prob = parse_problem(d)
+    pl = Planner(prob)
+    assert pl.derivs.library == base.derivs.library
+    plan = pl.solve()
+    assert plan.success, plan.status
+    rep = assert_limits(prob, plan)
+    # the enlarged sphere binds: the plan passes it close (it would not at the old size)
+    assert rep["margin"]["collision_robots"] < 0.02 or rep["margin"]["collision_cable_points"] \
+        < 0.02 or rep["margin"]["collision_along_segments"] < 0.02
 
 
 # -- prescribed paths ---------------------------------------------------------------------------

@@ -22,9 +22,11 @@ import scipy.sparse as sp
 
 from ..bspline import BSplineBasis
 from ..errors import EquilibriumError, InfeasibleError, ProblemError
+from ..flatness import ParametricSystem
 from ..jets import Jet
 from ..plan import Plan, dense_check
 from .constraints import FAMILIES
+from .derivatives import ConstraintDerivatives
 from .initial_guess import ruckig_guess, straight_guess, toppra_guess
 from .paths import path_displacement
 
@@ -33,6 +35,7 @@ __all__ = ["Planner", "solve", "resolve_segments"]
 log = logging.getLogger("cableplan")
 log.addHandler(logging.NullHandler())
 
+SQP_MAX_ITER = 12  # warm re-solves beyond this fall back to IPOPT
 PATH_WEIGHT = 1.0e4  # weight of mean squared path error (m^-2), relative to a unit snap term
 
 
@@ -111,17 +114,72 @@ class _Progress(ca.Callback):
         return [0]
 
 
+class _LagrangianHessian(ca.Callback):
+    """Exact Hessian of the Lagrangian for the warm-start SQP: the objective's (CasADi) plus
+    the constraints' curvature at the instants with non-zero multipliers
+    (:meth:`ConstraintDerivatives.curvature`); eigenvalues clipped at a small positive floor
+    when the sum is not positive definite (the QP solver needs a convex QP)."""
+
+    def __init__(self, planner):
+        ca.Callback.__init__(self)
+        X, Pp = planner.nlp["x"], planner.nlp["p"]
+        self.pl = planner
+        self.nx, self.np_ = X.numel(), Pp.numel()
+        self.Hf = ca.Function("hess_f", [X, Pp], [ca.hessian(planner.nlp["f"], X)[0]])
+        self.construct("lagrangian_hessian", {})
+
+    def get_n_in(self):
+        return 4
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ("x", "p", "lam_f", "lam_g")[i]
+
+    def get_name_out(self, i):
+        return "hess_gamma_x_x"
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense((self.nx, self.np_, 1, self.pl.ng)[i])
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(self.nx, self.nx)
+
+    def eval(self, arg):
+        pl = self.pl
+        x, p = np.asarray(arg[0]).ravel(), np.asarray(arg[1]).ravel()
+        lam_f, lam_g = float(arg[2]), np.asarray(arg[3]).ravel()
+        H = lam_f * np.asarray(self.Hf(x, p))
+        nout, nR = len(pl.outputs), len(pl.problem.system.robots)
+        Y = np.asarray(pl.Ytau_fun(x, p))
+        H += pl.derivs.curvature(Y, p[pl.npar - 1], p[6 * nout:6 * nout + nR],
+                                 p[p.size - pl.theta.size:], lam_g)
+        H = 0.5 * (H + H.T)
+        try:
+            np.linalg.cholesky(H)
+        except np.linalg.LinAlgError:
+            ev, V = np.linalg.eigh(H)
+            floor = 1e-8 * max(1.0, np.abs(ev).max())
+            H = (V * np.maximum(ev, floor)) @ V.T
+        return [H]
+
+
 class Planner:
     """The planning NLP of one problem, built once and solvable many times.
 
     Parameters
     ----------
     problem : a validated Problem.
-    samples : collocation instants (default: ``solver.samples``).
+    samples : collocation instants (default: ``solver.samples``), uniformly spaced.
+    tau : the collocation instants themselves (normalized time in (0, 1)), instead of
+        ``samples``; used by the refinement, which adds the instants where a limit was
+        exceeded between collocation instants.
     progress : print per-iteration progress to stderr.
     """
 
-    def __init__(self, problem, samples: int | None = None, progress: bool = False):
+    def __init__(self, problem, samples: int | None = None, progress: bool = False,
+                 tau=None):
         self.problem = problem
         self.fm = problem.flatmap
         self.K = self.fm.order
@@ -129,8 +187,12 @@ class Planner:
         self.basis = BSplineBasis(self.degree, self.segments)
         self.r = self.K + 1
         self.nfree = self.basis.size - 2 * self.r
-        self.N = int(samples or problem.solver["samples"])
-        self.tau = (np.arange(self.N) + 0.5) / self.N
+        if tau is not None:
+            self.tau = np.unique(np.clip(np.asarray(tau, float), 1e-9, 1 - 1e-9))
+            self.N = self.tau.size
+        else:
+            self.N = int(samples or problem.solver["samples"])
+            self.tau = (np.arange(self.N) + 0.5) / self.N
         self.outputs = list(self.fm.outputs)
         self.duration_free = problem.free_duration
         self.path = problem.path
@@ -145,6 +207,7 @@ class Planner:
         self._last = None
         self._scale = None
         self._exact = None
+        self._rest_checked = {}
         self._build()
 
     # -- layout --------------------------------------------------------------------------------
@@ -172,17 +235,28 @@ class Planner:
             pts[q] = Jet([ytau[off + 3 * k: off + 3 * k + 3] * s_sym ** k for k in range(K + 1)])
         yaws = {r.name: Jet([yaw0[j]] + [0 * yaw0[j]] * K)
                 for j, r in enumerate(prob.system.robots)}
-        J = fm.jets(pts, yaws)
+        # the cable's, robots' and obstacles' numbers are symbols too (theta, an NLP
+        # parameter): the generated code depends on the topology only, so a compiled library
+        # serves every edit of masses, stiffness, obstacles, ...
+        psys = ParametricSystem(prob.system)
+        J = fm.jets(pts, yaws, system=psys)
+        theta_parts, theta_vals = [psys.theta], [psys.values(prob.system)]
         rows, lb, ub, self.row_family = [], [], [], []
         for c in self.families:
-            e, l, u = c.rows(J)
+            pv = c.params()
+            pc = ca.SX.sym(f"p_{c.family}", pv.size)
+            theta_parts.append(pc)
+            theta_vals.append(pv)
+            e, l, u = c.rows(J, pc if pv.size else None)
             rows += e
             lb += l
             ub += u
             self.row_family += [c.family] * len(e)
+        theta = ca.vertcat(*theta_parts)
+        self.theta = np.concatenate(theta_vals)
         thrust = ca.vertcat(*[J["robots"][r.name]["thrust"].c[0] for r in prob.system.robots])
         g_inst = ca.vertcat(*rows)
-        self.inst = ca.Function("instant", [ytau, s_sym, yaw0], [g_inst, thrust])
+        self.inst = ca.Function("instant", [ytau, s_sym, yaw0, theta], [g_inst, thrust])
         self.inst_map = self.inst.map(N)
         self.m = g_inst.numel()
 
@@ -209,7 +283,9 @@ class Planner:
             for k in range(K + 1):
                 blocks.append(ca.mtimes(Bk[k], C[q]).T)
         Ytau = ca.vertcat(*blocks)  # (ny, N)
-        G, TH = self.inst_map(Ytau, ca.repmat(s, 1, N), ca.repmat(yawp, 1, N))
+        TP = ca.MX.sym("theta", self.theta.size)
+        G, TH = self.inst_map(Ytau, ca.repmat(s, 1, N), ca.repmat(yawp, 1, N),
+                              ca.repmat(TP, 1, N))
 
         # objective
         G4 = _sparse_dm(self.basis.gram(4))
@@ -250,18 +326,38 @@ class Planner:
         self.lbg = np.concatenate([np.tile(lb, N), np.zeros(3 * len(gw))])
         self.ubg = np.concatenate([np.tile(ub, N), np.zeros(3 * len(gw))])
         self.nx, self.ng = nx, g_all.numel()
-        pp = ca.vertcat(P, self.snap_scale, self.hover, ca.vec(self.ref))
+        pp = ca.vertcat(P, self.snap_scale, self.hover, ca.vec(self.ref), TP)
         self.nlp = {"x": X, "p": pp, "f": f, "g": g_all}
+        self.Ytau_fun = ca.Function("Ytau", [X, pp], [Ytau])
         self.C_fun = ca.Function("C", [X, P], [ca.horzcat(*[C[q] for q in self.outputs])])
         self.instant_rows = (np.array(lb), np.array(ub))
         self.lbx = -np.inf * np.ones(nx)
         self.ubx = np.inf * np.ones(nx)
         # with the objective-only Hessian, a first attempt capped at 100 iterations; the
         # exact-Hessian retry (see _solve_fixed) gets the full max_iter
-        cap = 100 if prob.solver["hessian"] == "objective" else None
-        self.solver = self._make_solver(warm=False, max_iter=min(cap or 10 ** 9,
-                                                                 prob.solver["max_iter"]))
+        self._deriv_args = (Ytau, X, P, s, yawp, TP, ca.vertcat(*gw) if gw else None)
+        self._setup_derivatives(prob.solver["compile"])
         self.build_time_s = time.perf_counter() - t0
+
+    def _setup_derivatives(self, compile):
+        """The rows with their Jacobian from the per-instant map (compiled when possible), and
+        the solvers that use them."""
+        Ytau, X, P, s, yawp, TP, extra = self._deriv_args
+        self.derivs = ConstraintDerivatives(self.inst, Ytau, X, P, s, yawp, TP,
+                                            extra_rows=extra, compile=compile,
+                                            on_compile=self._on_compile)
+        pp = self.nlp["p"]
+        self.jac_g = ca.Function("nlp_jac_g", [X, pp], [self.derivs.g, self.derivs.jac],
+                                 ["x", "p"], ["g", "jac_g_x"])
+        cap = 100 if self.problem.solver["hessian"] == "objective" else None
+        self.solver = self._make_solver(warm=False, max_iter=min(cap or 10 ** 9,
+                                                                 self.problem.solver["max_iter"]))
+        self._warm = self._exact = self._sqp = None
+
+    def _refresh_derivatives(self):
+        """Switch to the compiled library once its background compile has finished."""
+        if self.derivs.library_ready():
+            self._setup_derivatives(True)
 
     def _make_solver(self, warm: bool, max_iter: int | None = None, exact: bool = False):
         prob = self.problem
@@ -273,8 +369,13 @@ class Planner:
             # iterations; mu_init 1e-6 + monotone, 24-26 (interior-point warm starts are weak)
             ipopt.update({"warm_start_init_point": "yes", "mu_init": 1e-4,
                           "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6})
-        opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False,
-                "expand": bool(prob.solver["expand"])}
+        opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False}
+        if prob.solver["expand"]:
+            opts["expand"] = True  # SX throughout, CasADi's own derivatives
+        elif self.derivs.compiled:
+            # interpreted, the per-instant Jacobian is slower than CasADi's AD of the graph
+            # (30 ms vs 22 ms on c1): only the compiled one replaces it
+            opts["jac_g"] = self.jac_g
         if prob.solver["hessian"] == "objective" and not exact:
             # the snap/time/thrust objective's exact Hessian without the constraints' curvature:
             # convex, no regularization, and no second derivatives of the deep flatness chain
@@ -291,6 +392,49 @@ class Planner:
             opts["iteration_callback"] = self._cb
         return ca.nlpsol("planner", "ipopt", self.nlp, opts)
 
+    def _sqp_solver(self):
+        """The warm re-solve: CasADi's SQP (sqpmethod) with DAQP (a dual active-set QP solver),
+        the exact Lagrangian Hessian (:class:`_LagrangianHessian`) and the per-instant
+        Jacobian.  From the previous solution it converges quadratically: measured on c1 after
+        a 5 cm goal change, 3 iterations, 27 ms, against IPOPT's 14-19 iterations
+        (interior-point warm starts are weak).  qpOASES was as fast but prints a banner."""
+        if self._sqp is None:
+            X, Pp, f = self.nlp["x"], self.nlp["p"], self.nlp["f"]
+            self._hess_cb = _LagrangianHessian(self)
+            g, jac = ((self.derivs.g, self.derivs.jac) if self.derivs.compiled else
+                      (self.nlp["g"], ca.jacobian(self.nlp["g"], X)))
+            jac_fg = ca.Function("nlp_jac_fg", [X, Pp], [f, ca.gradient(f, X), g, jac],
+                                 ["x", "p"], ["f", "grad_f_x", "g", "jac_g_x"])
+            self._sqp = ca.nlpsol(
+                "warm_sqp", "sqpmethod", self.nlp,
+                {"hess_lag": self._hess_cb, "jac_fg": jac_fg, "qpsol": "daqp",
+                 "qpsol_options": {"error_on_fail": False},
+                 "max_iter": SQP_MAX_ITER, "tol_pr": 1e-9, "tol_du": self.problem.solver["tol"],
+                 "print_time": False, "print_iteration": False, "print_header": False,
+                 "print_status": False, "error_on_fail": False})
+        return self._sqp
+
+    def _exceeded_instants(self, plan, n: int | None = None) -> np.ndarray:
+        """Normalized instants of a dense grid where some NLP row exceeds its bounds."""
+        n = n or plan.info["check"]["grid_points"]
+        tau = np.linspace(0.0, 1.0, n)[1:-1]
+        Ms = self.basis.taylor_matrices(tau, self.K)
+        Y = np.concatenate([(M @ plan.coeffs[q]).T for q in self.outputs for M in Ms])
+        yaw = np.array([self.problem.yaw[r.name] for r in self.problem.system.robots])
+        G = np.asarray(self.derivs.row_function.map(tau.size)(
+            Y, np.full((1, tau.size), 1.0 / plan.duration), np.repeat(yaw[:, None], tau.size, 1),
+            np.repeat(self.theta[:, None], tau.size, 1)))
+        lb, ub = self.instant_rows
+        bad = np.any((G < lb[:, None]) | (G > ub[:, None]), axis=0)
+        return tau[bad]
+
+    def _on_compile(self, lib):
+        if self.progress:
+            how = ("" if self.problem.solver["compile"] is True else
+                   " in the background for the next runs; this run uses CasADi's virtual machine")
+            print(f"  compiling the constraint derivatives to C{how} (once per topology; "
+                  f"cached as {lib})", file=sys.stderr, flush=True)
+
     # -- boundary states --------------------------------------------------------------------------
     def rest_outputs(self, spec) -> dict:
         """Output positions of a rest state given as SPEC's start/goal spec."""
@@ -299,11 +443,17 @@ class Planner:
         return {q: P[q - 1].copy() for q in self.outputs}
 
     def _check_rest(self, outputs: dict, which: str):
+        key = (which, tuple(np.asarray(outputs[q], float).tobytes() for q in self.outputs))
+        if key in self._rest_checked:  # re-solves keep their start: check it once
+            return self._rest_checked[key]
         S = self.fm.static_state(outputs)
         for c in self.families:
             v, where = c.worst(S)
             if v > 0:
                 raise InfeasibleError(f"the {which} rest state violates {where}", limit=where)
+        if len(self._rest_checked) > 64:
+            self._rest_checked.clear()
+        self._rest_checked[key] = S
         return S
 
     # -- initial guess -------------------------------------------------------------------------
@@ -379,6 +529,7 @@ class Planner:
         ``duration``: solve for this duration (default: the problem's; with a free duration,
         the duration is searched, see :meth:`_solve_free_time`).
         """
+        self._refresh_derivatives()
         start, goal, hover = self._boundaries(start, goal)
         if self.duration_free and duration is None:
             return self._solve_free_time(start, goal, hover, refine)
@@ -511,15 +662,31 @@ class Planner:
         if self.path is not None:
             R = self._path_ref(start, self.tau * T)
             ref = np.concatenate([R[q].T for q in self.path["points"]], axis=0).ravel(order="F")
-        p_all = np.concatenate([P, [scale], hover, ref])
+        p_all = np.concatenate([P, [scale], hover, ref, self.theta])
         args = dict(x0=x0, p=p_all, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
         if lam_x is not None:
             args.update(lam_x0=lam_x, lam_g0=lam_g)
         t0 = time.perf_counter()
-        sol = solver(**args)
-        stats = solver.stats()
-        ok = bool(stats.get("success", False))
-        iters = int(stats.get("iter_count", -1))
+        method, sol, ok, iters = "ipopt", None, False, 0
+        if warm and lam_x is not None:
+            # a warm re-solve: SQP from the previous primal-dual solution; IPOPT if it fails
+            # (measured on the duration search of c1_min_time: SQP between durations 5-40 %
+            # apart failed every time, the active set changes too much)
+            sqp = self._sqp_solver()
+            sol = sqp(**args)
+            st = sqp.stats()
+            iters = int(st.get("iter_count", 0))
+            ok = bool(st.get("success", False)) and st.get("return_status") == "Solve_Succeeded"
+            if ok:
+                method, stats = "sqp", st
+            elif self.progress:
+                print(f"  warm SQP: {st.get('return_status')} after {iters} iterations; "
+                      "IPOPT from the previous solution", file=sys.stderr, flush=True)
+        if not ok:
+            sol = solver(**args)
+            stats = solver.stats()
+            ok = bool(stats.get("success", False))
+            iters += int(stats.get("iter_count", -1))
         used_exact = False
         if not ok and fallback is not None and prob.solver["hessian"] == "objective":
             # the objective-only Hessian ignores the constraints' curvature; when IPOPT fails
@@ -547,6 +714,8 @@ class Planner:
                 "iterations": iters, "solve_time_s": solve_time, "exact_hessian_fallback": used_exact,
                 "build_time_s": self.build_time_s, "objective": float(sol["f"]),
                 "snap": float(self.snap_fun(x, P)), "samples": self.N, "warm_start": bool(warm),
+                "method": "exact-Hessian IPOPT" if used_exact else method,
+                "compiled_derivatives": self.derivs.compiled,
                 "degree": self.degree, "segments": self.segments}
         plan = Plan(prob, self.basis, coeffs, T, info=info)
         chk = dense_check(plan)
@@ -554,7 +723,12 @@ class Planner:
         fam = ("thrust", "tilt", "tension", "collision", "separation", "floor", "body_rate")
         violated = any(chk[k] > 0 for k in fam) or not chk["finite"]
         if ok and violated and refine > 0:
-            finer = Planner(prob, samples=2 * self.N, progress=self.progress)
+            # twice as many instants, plus those of the dense grid where a row of the NLP
+            # (with its margin) is exceeded: a narrow peak between instants (seen: a 40 ms
+            # body-rate peak between instants 19 ms apart) gets an instant of its own
+            N2 = 2 * self.N
+            tau2 = np.union1d((np.arange(N2) + 0.5) / N2, self._exceeded_instants(plan))
+            finer = Planner(prob, tau=tau2, progress=self.progress)
             finer._scale = self._scale
             finer_plan = finer._solve_fixed(start, goal, hover, T, False, refine - 1, plan)
             finer_plan.info["solve_time_s"] += solve_time

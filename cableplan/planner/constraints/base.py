@@ -27,8 +27,14 @@ class Constraint:
     def active(self) -> bool:
         return True
 
-    def rows(self, J) -> tuple[list, list, list]:
-        """(expressions, lower bounds, upper bounds) for one instant; ``J`` from FlatMap.jets."""
+    def params(self) -> np.ndarray:
+        """Numbers the rows' expressions use (not their bounds), passed to :meth:`rows` as
+        ``p`` (symbolic in the planner, so generated code serves changed numbers)."""
+        return np.zeros(0)
+
+    def rows(self, J, p=None) -> tuple[list, list, list]:
+        """(expressions, lower bounds, upper bounds) for one instant; ``J`` from FlatMap.jets,
+        ``p`` as :meth:`params` (default: its numbers)."""
         raise NotImplementedError
 
     def violation(self, S) -> float:

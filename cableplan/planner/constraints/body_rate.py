@@ -21,7 +21,7 @@ class BodyRateConstraint(Constraint):
     def active(self):
         return bool(self.robots)
 
-    def rows(self, J):
+    def rows(self, J, p=None):
         ex, lb, ub = [], [], []
         for r in self.robots:
             ex.append(ca.sumsqr(J["robots"][r.name]["omega"].c[0]))

@@ -16,7 +16,7 @@ class FloorConstraint(Constraint):
     def active(self):
         return self.problem.floor is not None
 
-    def rows(self, J):
+    def rows(self, J, p=None):
         n = self.problem.system.n
         z0 = self.problem.floor
         return ([J["P"][q].c[0][2] for q in range(1, n + 1)], [z0 + self.margin] * n,

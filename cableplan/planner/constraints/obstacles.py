@@ -32,18 +32,31 @@ def signed_distance(ob, X: np.ndarray) -> np.ndarray:
     return np.where(np.all(q <= 0, axis=-1), q.max(axis=-1), outside)
 
 
-def _smooth_outside(ob, p, clearance):
-    """Scalar SX expression >= 0 implies the point p is outside the obstacle + clearance."""
+#: numbers of each obstacle type in ObstacleConstraint.params (the code is generated once per
+#: layout of obstacle types, so moving or resizing an obstacle reuses a compiled library)
+PARAM_SIZES = {"sphere": 4, "cylinder": 5, "box": 6}
+
+
+def _numbers(ob) -> list:
     if ob.type == "sphere":
-        c = ca.DM(list(ob.center))
-        return ca.sumsqr(p - c) - (ob.radius + clearance) ** 2
+        return [*ob.center, ob.radius]
     if ob.type == "cylinder":
-        dxy = ca.sqrt((p[0] - ob.center[0]) ** 2 + (p[1] - ob.center[1]) ** 2 + 1e-12)
-        terms = [dxy - ob.radius - clearance, ob.z[0] - clearance - p[2], p[2] - ob.z[1] - clearance]
+        return [*ob.center, ob.radius, *ob.z]
+    return [*ob.lo, *ob.hi]
+
+
+def _smooth_outside(kind, q, p, clearance):
+    """Scalar expression >= 0 implies the point p is outside the obstacle (numbers ``q``, see
+    :func:`_numbers`) grown by ``clearance``."""
+    if kind == "sphere":
+        return ca.sumsqr(p - q[0:3]) - (q[3] + clearance) ** 2
+    if kind == "cylinder":
+        dxy = ca.sqrt((p[0] - q[0]) ** 2 + (p[1] - q[1]) ** 2 + 1e-12)
+        terms = [dxy - q[2] - clearance, q[3] - clearance - p[2], p[2] - q[4] - clearance]
     else:
         terms = []
         for i in range(3):
-            terms += [ob.lo[i] - clearance - p[i], p[i] - ob.hi[i] - clearance]
+            terms += [q[i] - clearance - p[i], p[i] - q[3 + i] - clearance]
     v = ca.vertcat(*terms)
     return ca.log(ca.sum1(ca.exp(BETA * v))) / BETA - np.log(len(terms)) / BETA
 
@@ -63,17 +76,29 @@ class ObstacleConstraint(Constraint):
                for q in range(1, s.n + 1)]
         return pts
 
-    def rows(self, J):
+    def params(self):
+        out = [x for ob in self.problem.obstacles for x in _numbers(ob)]
+        return np.array(out + [self.problem.clearance_robot + self.margin,
+                               self.problem.clearance_cable + self.margin], float)
+
+    def rows(self, J, p=None):
         s = self.problem.system
+        p = ca.DM(self.params()) if p is None else p
+        cl_robot, cl_cable = p[p.numel() - 2], p[p.numel() - 1]
+        rob = set(s.robot_points)
         ex = []
         P = {q: J["P"][q].c[0] for q in range(1, s.n + 1)}
+        off = 0
         for ob in self.problem.obstacles:
-            for q, cl in self._clearances():
-                ex.append(_smooth_outside(ob, P[q], cl + self.margin))
+            k = PARAM_SIZES[ob.type]
+            q_ob = p[off:off + k]
+            off += k
+            for q in range(1, s.n + 1):
+                ex.append(_smooth_outside(ob.type, q_ob, P[q], cl_robot if q in rob else cl_cable))
             for f in SEGMENT_FRACTIONS:
                 for q in range(1, s.n):
                     x = (1 - f) * P[q] + f * P[q + 1]
-                    ex.append(_smooth_outside(ob, x, self.problem.clearance_cable + self.margin))
+                    ex.append(_smooth_outside(ob.type, q_ob, x, cl_cable))
         return ex, [0.0] * len(ex), [np.inf] * len(ex)
 
     def worst(self, S):

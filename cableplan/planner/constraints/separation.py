@@ -22,7 +22,7 @@ class SeparationConstraint(Constraint):
     def active(self):
         return self.problem.robot_separation_min is not None and bool(self._pairs())
 
-    def rows(self, J):
+    def rows(self, J, p=None):
         d = self.problem.robot_separation_min + self.margin
         ex = [ca.sumsqr(J["P"][a.point].c[0] - J["P"][b.point].c[0]) for a, b in self._pairs()]
         return ex, [d * d] * len(ex), [np.inf] * len(ex)

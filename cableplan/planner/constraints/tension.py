@@ -16,7 +16,7 @@ class TensionConstraint(Constraint):
         s = self.problem.system
         return ([0] if s.anchor is not None else []) + list(range(1, s.n))
 
-    def rows(self, J):
+    def rows(self, J, p=None):
         tmin = self.problem.tension_min
         segs = self._segments()
         return ([J["tension"][g].c[0] for g in segs],

@@ -12,7 +12,7 @@ class ThrustConstraint(Constraint):
     family, unit = "thrust", "N"
     margin = 0.005  # fraction of the robot's range kept free between collocation instants
 
-    def rows(self, J):
+    def rows(self, J, p=None):
         ex, lb, ub = [], [], []
         for r in self.problem.system.robots:
             m = self.margin * (r.thrust_max - r.thrust_min)

@@ -12,7 +12,7 @@ class TiltConstraint(Constraint):
     family, unit = "tilt", "rad"
     margin = 0.002  # rad
 
-    def rows(self, J):
+    def rows(self, J, p=None):
         ex, lb, ub = [], [], []
         for r in self.problem.system.robots:
             ex.append(J["robots"][r.name]["zb"].c[0][2])

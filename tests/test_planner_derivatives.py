@@ -1,0 +1,166 @@
+"""The planner's own constraint derivatives (cableplan/planner/derivatives.py) against CasADi's
+automatic differentiation of the whole NLP graph, compiled and interpreted."""
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+import yaml
+
+from cableplan.plan import Plan
+from cableplan.planner import Planner
+from cableplan.problem import load_problem, parse_problem
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _raw(name):
+    return yaml.safe_load((ROOT / "problems" / f"{name}.yaml").read_text())
+
+
+def _compiled(name, d=None):
+    """A shipped problem (or ``d``) with solver.compile: true (wait for gcc; cached)."""
+    d = copy.deepcopy(d or _raw(name))
+    d.setdefault("solver", {})["compile"] = True
+    return parse_problem(d)
+
+
+def _point(pl, seed):
+    """A random decision vector near the initial guess, and the parameter vector."""
+    rng = np.random.default_rng(seed)
+    prob = pl.problem
+    start = pl.rest_outputs(prob.start)
+    goal = pl.rest_outputs(prob.goal) if prob.goal is not None else None
+    T = prob.duration
+    _, C0 = pl._guess(start, goal, T)
+    x = pl._pack(C0, T) + 0.02 * rng.standard_normal(pl.nx)
+    P = pl._params(start, goal or {q: C0[q][-1] for q in pl.outputs}, T)
+    ref = np.zeros(pl.nlp["p"].numel() - P.size - 1 - len(prob.system.robots) - pl.theta.size)
+    p = np.concatenate([P, [1.0], np.zeros(len(prob.system.robots)), ref, pl.theta])
+    return x, p
+
+
+def _ad(pl):
+    X, Pp, g = pl.nlp["x"], pl.nlp["p"], pl.nlp["g"]
+    return ca.Function("ad", [X, Pp], [g, ca.jacobian(g, X)])
+
+
+def _waypoint_problem():
+    d = _raw("c1_rest_to_rest")
+    d["task"]["waypoints"] = [{"t": 3.0, "point": 3, "position": [0.75, -0.3, 0.8]}]
+    return _compiled(None, d)
+
+
+@pytest.mark.parametrize("which", ["c1_rest_to_rest", "a1_circle", "waypoints"])
+def test_jacobian_matches_casadi_ad(which):
+    prob = _waypoint_problem() if which == "waypoints" else _compiled(which)
+    pl = Planner(prob)
+    assert pl.derivs.compiled  # a C compiler is on every machine we test on
+    f = ca.Function("ours", [pl.nlp["x"], pl.nlp["p"]], [pl.derivs.g, pl.derivs.jac])
+    ad = _ad(pl)
+    for seed in range(2):
+        x, p = _point(pl, seed)
+        g1, J1 = (np.asarray(ca.densify(v)) for v in f(x, p))
+        g2, J2 = (np.asarray(ca.densify(v)) for v in ad(x, p))
+        assert np.all(np.isfinite(J1))
+        np.testing.assert_allclose(g1, g2, rtol=1e-11, atol=1e-12)
+        np.testing.assert_allclose(J1, J2, rtol=1e-9, atol=1e-9 * np.abs(J2).max())
+    if which == "a1_circle":
+        # B-spline support: an instant sees only degree + 1 control points per coordinate
+        assert pl.derivs.w < pl.nx
+        assert pl.derivs.jac.nnz() < 0.5 * pl.ng * pl.nx
+
+
+def test_interpreted_derivatives_equal_compiled():
+    d = _raw("c1_rest_to_rest")
+    d.setdefault("solver", {})["compile"] = False
+    slow = Planner(parse_problem(d))
+    fast = Planner(_compiled("c1_rest_to_rest"))
+    assert not slow.derivs.compiled and fast.derivs.compiled
+    x, p = _point(fast, 3)
+    a = ca.Function("a", [slow.nlp["x"], slow.nlp["p"]], [slow.derivs.jac])(x, p)
+    b = ca.Function("b", [fast.nlp["x"], fast.nlp["p"]], [fast.derivs.jac])(x, p)
+    np.testing.assert_allclose(np.asarray(ca.densify(a)), np.asarray(ca.densify(b)),
+                               rtol=1e-12, atol=1e-12)
+
+
+def test_lagrangian_curvature_matches_casadi_hessian():
+    pl = Planner(_compiled("c1_rest_to_rest"))
+    x, p = _point(pl, 1)
+    rng = np.random.default_rng(5)
+    lam = np.zeros(pl.ng)
+    for k in (3, 40, 77):  # multipliers at three instants, as at an SQP iterate
+        lam[k * pl.m:(k + 1) * pl.m] = rng.standard_normal(pl.m)
+    X, Pp, g = pl.nlp["x"], pl.nlp["p"], pl.nlp["g"]
+    H_ad = np.asarray(ca.Function("h", [X, Pp], [ca.hessian(ca.dot(ca.DM(lam), g), X)[0]])(x, p))
+    nout, nR = len(pl.outputs), len(pl.problem.system.robots)
+    Y = np.asarray(pl.Ytau_fun(x, p))
+    H = pl.derivs.curvature(Y, p[pl.npar - 1], p[6 * nout:6 * nout + nR], pl.theta, lam)
+    np.testing.assert_allclose(H, H_ad, rtol=1e-8, atol=1e-9 * np.abs(H_ad).max())
+
+
+def test_numbers_are_parameters_of_the_generated_code():
+    """Changing the cable's and the obstacle's numbers reuses the compiled library (one per
+    topology) and the new numbers reach it (same rows as CasADi's graph of the new problem)."""
+    base = Planner(_compiled("c1_rest_to_rest"))
+    d = copy.deepcopy(_raw("c1_rest_to_rest"))
+    d["cable"]["stiffness"] = [1.2 * k for k in d["cable"]["stiffness"]]
+    d["cable"]["mass"] = 1.5e-3
+    d["robots"][0]["mass"] = 0.035
+    ob = d["constraints"]["obstacles"][0]
+    ob["center"] = [0.7, 0.1, 0.5]
+    ob["radius"] = 0.1
+    d["constraints"]["clearance"] = {"robot": 0.12, "cable": 0.03}
+    edited = Planner(_compiled(None, d))
+    assert edited.derivs.library == base.derivs.library is not None
+    assert edited.derivs.compiled
+    assert not np.allclose(edited.theta, base.theta)
+    x, p = _point(edited, 2)
+    g_ours = np.asarray(ca.Function("g", [edited.nlp["x"], edited.nlp["p"]],
+                                    [edited.derivs.g])(x, p)).ravel()
+    # independent: the numeric flatness map of the edited system (its numbers are plain
+    # floats there) at the collocation instants, and the sphere rows written out here
+    Cm = np.asarray(edited.C_fun(x, p[:edited.npar]))
+    coeffs = {q: Cm[:, 3 * i:3 * i + 3] for i, q in enumerate(edited.outputs)}
+    T = 1.0 / p[edited.npar - 1]
+    prob = edited.problem
+    S = Plan(prob, edited.basis, coeffs, T).sample(edited.tau * T)
+    G = g_ours[:edited.m * edited.N].reshape(edited.N, edited.m)
+    fam = np.array(edited.row_family)
+    thrust = np.stack([S["robots"][r.name]["thrust"] for r in prob.system.robots], axis=1)
+    np.testing.assert_allclose(G[:, fam == "thrust"], thrust, rtol=1e-9)
+    np.testing.assert_allclose(G[:, fam == "tension"], S["tension"], rtol=1e-9, atol=1e-12)
+    sphere = G[:, fam == "collision"][:, :prob.system.n]  # the cable points come first
+    margin = 5e-3
+    cl = np.array([0.12 if prob.system.robot_at(q) else 0.03 for q in range(1, 7)]) + margin
+    want = ((S["p"] - np.array([0.7, 0.1, 0.5])) ** 2).sum(-1) - (0.1 + cl) ** 2
+    np.testing.assert_allclose(sphere, want, rtol=1e-9, atol=1e-12)
+    g_base = np.asarray(ca.Function("g", [base.nlp["x"], base.nlp["p"]], [base.derivs.g])(
+        x, np.concatenate([p[:p.size - base.theta.size], base.theta]))).ravel()
+    assert np.abs(g_ours - g_base).max() > 1e-3  # the numbers do change the rows
+
+
+def test_auto_compiles_in_the_background_and_switches(tmp_path, monkeypatch):
+    """compile: auto with an empty cache: the first solve runs interpreted while gcc runs in
+    the background; once the library is there, the same planner switches to it."""
+    import time
+
+    monkeypatch.setenv("CABLEPLAN_CACHE", str(tmp_path))
+    pl = Planner(load_problem(ROOT / "problems" / "c1_rest_to_rest.yaml"))
+    assert pl.problem.solver["compile"] == "auto"
+    assert pl.derivs.pending and not pl.derivs.compiled
+    first = pl.solve()
+    assert first.success and first.info["compiled_derivatives"] is False
+    t0 = time.monotonic()
+    while not pl.derivs.library_ready():
+        assert time.monotonic() - t0 < 300, "background compile did not finish"
+        time.sleep(0.5)
+    again = pl.solve(warm=False)
+    assert again.success and again.info["compiled_derivatives"] is True
+    assert again.info["snap"] == pytest.approx(first.info["snap"], rel=1e-6)
+    assert sorted(p.name for p in tmp_path.iterdir()) == [Path(pl.derivs.library).name]
+    # a new planner of the same topology loads it directly
+    assert Planner(load_problem(ROOT / "problems" / "c1_rest_to_rest.yaml")).derivs.compiled
