@@ -499,3 +499,19 @@ def test_c1_min_time():
                 min(r.body_rate_max - np.linalg.norm(S["robots"][r.name]["omega"], axis=1).max()
                     for r in prob.system.robots) / 6.0)
     assert tight < 0.1, m
+
+
+def test_progress_callback_survives_other_solvers(capfd):
+    """Regression: every solver built after the first freed the first one's progress callback,
+    and IPOPT then stopped at iteration 0 (User_Requested_Stop): the CLI's duration search
+    fell back to the exact Hessian on every trial."""
+    pl = Planner(load_problem(PROBLEMS / "c1_rest_to_rest.yaml"), progress=True)
+    pl._make_solver(warm=False, exact=True)  # as the duration search and the retries do
+    plan = pl.solve()
+    assert plan.success and plan.info["method"] == "ipopt", plan.info["status"]
+    assert not plan.info["exact_hessian_fallback"]
+    pl.solve(goal={q: v + [0.05, 0, 0] for q, v in pl.rest_outputs(pl.problem.goal).items()})
+    cold = pl.solve(warm=False)  # after the SQP's solver exists too
+    assert cold.success and cold.info["method"] == "ipopt"
+    assert cold.info["iterations"] == plan.info["iterations"]
+    assert "iter    1" in capfd.readouterr().err

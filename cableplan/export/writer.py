@@ -96,6 +96,8 @@ def summary_dict(plan, exports: dict | None = None) -> dict:
         "samples": info.get("samples"),
         "spline": {"degree": info.get("degree"), "segments": info.get("segments")},
         "ipopt_status": info.get("ipopt_status", info.get("status")),
+        "method": info.get("method"),
+        "compiled_derivatives": info.get("compiled_derivatives"),
     }
     for k in ("solve_time_s", "objective"):
         if not np.isfinite(out[k]):

@@ -8,9 +8,9 @@ variables (B-spline basis rows).  So the NLP's constraint Jacobian is, block by 
 
 with ``dg_k/dy`` from CasADi's symbolic differentiation of the flatness map at one instant
 and ``D_k`` a constant.  One CasADi Function computes ``(dg/dy D)^T`` for one instant; it is
-mapped over the instants and, when a C compiler is available, generated to C and compiled once
-(:mod:`cableplan.compiled`): c1 with 80 instants, 2.7 ms per Jacobian instead of 22 ms through
-CasADi's AD of the whole graph.  Only the columns of x that reach an instant (the B-spline
+mapped over the instants and, when a C compiler is available, generated to C and compiled
+once (:mod:`cableplan.compiled`): c1 with 80 instants, about 2.5 ms per Jacobian instead of
+22 ms through CasADi's AD of the whole graph.  Only the columns of x that reach an instant (the B-spline
 support) are kept, so paths with many control points stay sparse.
 
 The Lagrangian's curvature ``D_k^T (d2/dy2 lam_k^T g_k) D_k`` (for the warm-start SQP) is
@@ -30,6 +30,7 @@ from ..compiled import compile_functions
 __all__ = ["ConstraintDerivatives"]
 
 log = logging.getLogger("cableplan")
+_SOURCE_DIGEST = hashlib.sha1(Path(__file__).read_bytes()).hexdigest()
 
 
 class ConstraintDerivatives:
@@ -77,31 +78,40 @@ class ConstraintDerivatives:
         self.D = np.stack([JY[k][:, cols[k]] for k in range(N)])  # (N, ny, w)
         self.w = w
 
-        D = ca.SX.sym("D", ny, w)
-        Jy = ca.jacobian(gi, y)
-        jd = ca.mtimes(Jy, D).T  # (w, m)
-        tag = hashlib.sha1(inst.serialize().encode()).hexdigest()[:10]
-        fg = ca.Function(f"cp_g_{tag}", [y, ss, yw, th], [gi])
-        fj = ca.Function(f"cp_jd_{tag}_{w}", [y, ss, yw, th, D], [jd])
+        # the compiled library is keyed by the instant function (its serialization: the whole
+        # expression graph, numbers symbolic) and this file's source (how fg/fj derive from it)
+        key = f"{inst.serialize()}|w={w}|{_SOURCE_DIGEST}"
+        tag = hashlib.sha1(key.encode()).hexdigest()[:10]
+        names = [f"cp_g_{tag}", f"cp_jd_{tag}"]
+        self._y, self._s, self._yaw, self._th, self._gi = y, ss, yw, th, gi
+        self._hv = None
+
+        def build():
+            D = ca.SX.sym("D", ny, w)
+            jd = ca.mtimes(ca.jacobian(gi, y), D).T  # (w, m)
+            return [ca.Function(names[0], [y, ss, yw, th], [gi]),
+                    ca.Function(names[1], [y, ss, yw, th, D], [jd])]
+
         self.compiled = False
         self.pending = False  # compiling in the background (compile="auto", not cached yet)
         self.library = None  # path of the compiled library (one per topology, see module doc)
+        fg = fj = None
         if compile:
             try:
-                lib = compile_functions(f"cableplan_instant_{tag}_{w}", [fg, fj],
-                                        on_compile=on_compile, wait=compile is True)
+                lib = compile_functions("cableplan_instant", build, on_compile=on_compile,
+                                        wait=compile is True, key=key, names=names)
                 self.library = lib["library"]
                 if lib.get("pending"):
                     self.pending = True
                 else:
-                    fg, fj = lib[fg.name()], lib[fj.name()]
+                    fg, fj = lib[names[0]], lib[names[1]]
                     self.compiled = True
             except Exception as exc:  # no compiler, read-only cache, gcc error
                 log.warning("planner: compiling the constraint derivatives failed (%s); "
                             "using CasADi's virtual machine (slower)", exc)
-        self._y, self._s, self._yaw, self._th, self._gi = y, ss, yw, th, gi
+        if fg is None:
+            fg, fj = build()
         self.row_function = fg  # (y, s, yaw, theta) -> one instant's rows
-        self._hv = None
 
         S = ca.repmat(s, 1, N)
         YW = ca.repmat(yaw, 1, N)

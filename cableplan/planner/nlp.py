@@ -72,7 +72,7 @@ def _sparse_dm(M: np.ndarray) -> ca.DM:
 class _Progress(ca.Callback):
     """Per-iteration progress line on stderr (iteration, objective, constraint violation)."""
 
-    def __init__(self, nx, ng, np_, lbg, ubg, stream=sys.stderr):
+    def __init__(self, nx, ng, np_, lbg, ubg, stream=None):
         ca.Callback.__init__(self)
         self.nx, self.ng, self.np_ = nx, ng, np_
         self.lbg, self.ubg = lbg, ubg
@@ -109,7 +109,7 @@ class _Progress(ca.Callback):
         f = float(arg[ca.nlpsol_out().index("f")])
         viol = float(np.max(np.concatenate([[0.0], self.lbg - g, g - self.ubg])))
         print(f"  iter {self.it:4d}  objective {f:12.6g}  infeasibility {viol:9.3g}",
-              file=self.stream, flush=True)
+              file=self.stream or sys.stderr, flush=True)
         self.it += 1
         return [0]
 
@@ -156,6 +156,8 @@ class _LagrangianHessian(ca.Callback):
         H += pl.derivs.curvature(Y, p[pl.npar - 1], p[6 * nout:6 * nout + nR],
                                  p[p.size - pl.theta.size:], lam_g)
         H = 0.5 * (H + H.T)
+        if not np.all(np.isfinite(H)):
+            raise RuntimeError("non-finite Lagrangian Hessian")
         try:
             np.linalg.cholesky(H)
         except np.linalg.LinAlgError:
@@ -388,7 +390,11 @@ class Planner:
                                            ["x", "p", "lam_f", "lam_g"],
                                            ["triu_hess_gamma_x_x"])
         if self.progress:
-            self._cb = _Progress(self.nx, self.ng, self.nlp["p"].numel(), self.lbg, self.ubg)
+            # one callback shared by every solver: IPOPT keeps only a reference, and a freed
+            # callback stops the solver that used it at iteration 0 (User_Requested_Stop)
+            if getattr(self, "_cb", None) is None:
+                self._cb = _Progress(self.nx, self.ng, self.nlp["p"].numel(), self.lbg,
+                                     self.ubg)
             opts["iteration_callback"] = self._cb
         return ca.nlpsol("planner", "ipopt", self.nlp, opts)
 
@@ -425,8 +431,11 @@ class Planner:
             Y, np.full((1, tau.size), 1.0 / plan.duration), np.repeat(yaw[:, None], tau.size, 1),
             np.repeat(self.theta[:, None], tau.size, 1)))
         lb, ub = self.instant_rows
-        bad = np.any((G < lb[:, None]) | (G > ub[:, None]), axis=0)
-        return tau[bad]
+        bad = np.any((G < lb[:, None]) | (G > ub[:, None]) | ~np.isfinite(G), axis=0)
+        idx = np.flatnonzero(bad)
+        if idx.size > self.N:  # a long stretch: every few of its instants is enough
+            idx = idx[np.linspace(0, idx.size - 1, self.N).astype(int)]
+        return tau[idx]
 
     def _on_compile(self, lib):
         if self.progress:
@@ -672,9 +681,13 @@ class Planner:
             # a warm re-solve: SQP from the previous primal-dual solution; IPOPT if it fails
             # (measured on the duration search of c1_min_time: SQP between durations 5-40 %
             # apart failed every time, the active set changes too much)
-            sqp = self._sqp_solver()
-            sol = sqp(**args)
-            st = sqp.stats()
+            try:
+                sqp = self._sqp_solver()
+                sol = sqp(**args)
+                st = sqp.stats()
+            except RuntimeError as exc:  # a failed Hessian callback or QP plugin: use IPOPT
+                log.warning("warm SQP failed (%s); IPOPT from the previous solution", exc)
+                sol, st = None, {"return_status": "error"}
             iters = int(st.get("iter_count", 0))
             ok = bool(st.get("success", False)) and st.get("return_status") == "Solve_Succeeded"
             if ok:
