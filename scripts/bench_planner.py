@@ -65,6 +65,7 @@ def bench_warm(path: Path, repeats: int) -> dict:
     prob = _load(path, True)
     pl = Planner(prob)
     cold = pl.solve()
+    prepare = pl.prepare_warm()
     goal = pl.rest_outputs(prob.goal)
     moved = {q: v + np.array([0.05, 0.0, 0.0]) for q, v in goal.items()}
     times, totals, iters, ok, methods = [], [], [], [], []
@@ -72,7 +73,7 @@ def bench_warm(path: Path, repeats: int) -> dict:
         t0 = time.perf_counter()
         plan = pl.solve(goal=moved if k % 2 == 0 else goal, warm=True)
         total = time.perf_counter() - t0
-        if k == 0:  # the first one also builds the SQP solver
+        if k == 0:  # the first one (after prepare_warm) is reported apart
             first = {"solve_s": plan.info["solve_time_s"], "total_s": total}
             continue
         times.append(plan.info["solve_time_s"])
@@ -83,7 +84,8 @@ def bench_warm(path: Path, repeats: int) -> dict:
     return {"problem": path.stem, "cold_solve_s": cold.info["solve_time_s"],
             "warm_solve_median_s": statistics.median(times), "warm_solve_times_s": times,
             "warm_total_median_s": statistics.median(totals),
-            "first_warm": first, "warm_iterations": iters, "methods": methods,
+            "first_warm": first, "prepare_warm_s": prepare, "warm_iterations": iters,
+            "methods": methods,
             "all_solved": all(ok)}
 
 
@@ -133,8 +135,9 @@ def main():
               f"{warm['warm_solve_median_s'] * 1e3:.1f} ms solver time, "
               f"{warm['warm_total_median_s'] * 1e3:.1f} ms including the dense check "
               f"({warm['warm_iterations']} iterations, methods {sorted(set(warm['methods']))}; "
-              f"the first re-solve, which also builds the SQP: "
-              f"{warm['first_warm']['total_s'] * 1e3:.0f} ms; cold {warm['cold_solve_s']:.3f} s)."]
+              f"Planner.prepare_warm(), once, beforehand: {warm['prepare_warm_s'] * 1e3:.0f} ms; "
+              f"the first re-solve after it: {warm['first_warm']['total_s'] * 1e3:.0f} ms; "
+              f"cold {warm['cold_solve_s']:.3f} s)."]
     (res / "planner_benchmark.md").write_text("\n".join(lines) + "\n")
 
 

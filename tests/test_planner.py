@@ -295,6 +295,7 @@ def test_c1_warm_resolve_after_goal_change(c1):
     new_goal = {nm: np.asarray(p, float) + [0.05, 0.0, 0.0]
                 for nm, p in prob.goal["robots"].items()}
     goal = planner.rest_outputs({"robots": new_goal})
+    assert planner.prepare_warm() > 0 and planner._sqp is not None
     plan2 = planner.solve(goal=goal)
     assert plan2.success and plan2.status == "solved", plan2.status
     assert plan2.info["warm_start"] is True

@@ -136,10 +136,13 @@ class ConstraintDerivatives:
             parts.append(ca.DM(Je[er, ec]))
             g = ca.vertcat(g, extra_rows)
             nrow += extra_rows.numel()
+        self.g = g
+        if len(parts) == 1 and w == nx and np.all(cols == np.arange(nx)):
+            self.jac = JDt.T  # every instant sees every column: dense, no gather needed
+            return
         order = np.lexsort((rows, colsf))
         colind = np.concatenate([[0], np.cumsum(np.bincount(colsf, minlength=nx))]).astype(int)
         sp = ca.Sparsity(nrow, nx, colind.tolist(), rows[order].astype(int).tolist())
-        self.g = g
         self.jac = ca.MX(sp, ca.vertcat(*parts)[vals_idx[order].tolist()])
 
     def library_ready(self) -> bool:

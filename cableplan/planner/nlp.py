@@ -210,6 +210,7 @@ class Planner:
         self._scale = None
         self._exact = None
         self._rest_checked = {}
+        self._rest_cache = {}
         self._build()
 
     # -- layout --------------------------------------------------------------------------------
@@ -398,6 +399,14 @@ class Planner:
             opts["iteration_callback"] = self._cb
         return ca.nlpsol("planner", "ipopt", self.nlp, opts)
 
+    def prepare_warm(self) -> float:
+        """Build the warm re-solve's SQP now (else the first re-solve does: c1 0.07 s, c3
+        0.35 s, mostly the symbolic curvature); returns the seconds it took."""
+        t0 = time.perf_counter()
+        self._sqp_solver()
+        self.derivs._curvature_function()
+        return time.perf_counter() - t0
+
     def _sqp_solver(self):
         """The warm re-solve: CasADi's SQP (sqpmethod) with DAQP (a dual active-set QP solver),
         the exact Lagrangian Hessian (:class:`_LagrangianHessian`) and the per-instant
@@ -446,10 +455,16 @@ class Planner:
 
     # -- boundary states --------------------------------------------------------------------------
     def rest_outputs(self, spec) -> dict:
-        """Output positions of a rest state given as SPEC's start/goal spec."""
+        """Output positions of a rest state given as SPEC's start/goal spec (the statics are
+        solved once per spec: re-solves with the problem's own start reuse them)."""
         from ..problem import rest_positions
-        P = rest_positions(self.problem, spec)
-        return {q: P[q - 1].copy() for q in self.outputs}
+        key = repr(spec)
+        if key not in self._rest_cache:
+            if len(self._rest_cache) > 64:
+                self._rest_cache.clear()
+            P = rest_positions(self.problem, spec)
+            self._rest_cache[key] = {q: P[q - 1].copy() for q in self.outputs}
+        return {q: v.copy() for q, v in self._rest_cache[key].items()}
 
     def _check_rest(self, outputs: dict, which: str):
         key = (which, tuple(np.asarray(outputs[q], float).tobytes() for q in self.outputs))
