@@ -593,14 +593,22 @@ class Planner:
         # search solves are capped (an infeasible T must not cost 1000 iterations), the
         # exact-Hessian retry too
         cap = min(100, prob.solver["max_iter"])
-        search_solver = self._make_solver(warm=False, max_iter=cap)
-        exact_search = (self._make_solver(warm=False, max_iter=cap, exact=True)
-                        if prob.solver["hessian"] == "objective" else None)
+        solvers = {}
+
+        def make_search_solvers():
+            solvers["search"] = self._make_solver(warm=False, max_iter=cap)
+            solvers["exact"] = (self._make_solver(warm=False, max_iter=cap, exact=True)
+                                if prob.solver["hessian"] == "objective" else None)
+
+        make_search_solvers()
 
         def evaluate(T):
+            if self.derivs.library_ready():  # a background compile finished: switch to it
+                self._refresh_derivatives()
+                make_search_solvers()
             init = best[0]
-            plan = self._solve_fixed(start, goal, hover, T, False, 0, init, search_solver,
-                                     fallback=exact_search)
+            plan = self._solve_fixed(start, goal, hover, T, False, 0, init, solvers["search"],
+                                     fallback=solvers["exact"])
             total["iterations"] += plan.info["iterations"]
             total["solve_time_s"] += plan.info["solve_time_s"]
             ok = plan.info.get("ipopt_success", False)
