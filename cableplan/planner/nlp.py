@@ -543,7 +543,7 @@ class Planner:
 
     # -- solve ---------------------------------------------------------------------------------
     def solve(self, start: dict | None = None, goal: dict | None = None,
-              warm: bool | None = None, refine: int = 2, initial: Plan | None = None,
+              warm: bool | None = None, refine: int = 3, initial: Plan | None = None,
               duration: float | None = None) -> Plan:
         """Solve for rest-to-rest motion between output positions ``start`` and ``goal``
         ({point: (3,)}; default: the problem's).  ``warm``: reuse the last solution as the
