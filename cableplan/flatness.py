@@ -22,7 +22,6 @@ A *scheme* fixes where the walk starts:
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import casadi as ca

@@ -586,8 +586,6 @@ def _step(n: int, substeps: int, n_damp: int, compile: bool = True):
     on disk by the hash of the generated code, so only the first run of a topology pays the ~5 s
     of gcc), else CasADi's virtual machine (about 5-10x slower).  Falls back to the virtual
     machine when no C compiler works."""
-    import casadi as ca
-
     key = (n, substeps, n_damp, bool(compile))
     if key in _STEPS:
         return _STEPS[key]

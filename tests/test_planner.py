@@ -15,7 +15,6 @@ Each shipped problem is solved once per session (:func:`solved`, shared with tes
 """
 from __future__ import annotations
 
-import copy
 import functools
 import itertools
 import math

@@ -12,7 +12,6 @@ are NLP parameters) and warm-starts from the previous solution.
 from __future__ import annotations
 
 import logging
-import math
 import sys
 import time
 

@@ -1,8 +1,6 @@
 """Collective thrust within [thrust_min, thrust_max] for every robot."""
 from __future__ import annotations
 
-import numpy as np
-
 from .base import Constraint
 
 __all__ = ["ThrustConstraint"]
