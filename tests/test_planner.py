@@ -515,3 +515,27 @@ def test_progress_callback_survives_other_solvers(capfd):
     assert cold.success and cold.info["method"] == "ipopt"
     assert cold.info["iterations"] == plan.info["iterations"]
     assert "iter    1" in capfd.readouterr().err
+
+
+def test_exceeded_instants_are_where_the_plan_breaks_a_row(c1):
+    """The refinement's instants (rows of the NLP evaluated on a dense grid) are exactly where
+    the plan, sampled independently, exceeds a tightened thrust bound."""
+    prob, planner, plan = c1
+    fam = np.array(planner.row_family)
+    lb, ub = (b.copy() for b in planner.instant_rows)
+    # rows whose margin is eaten between collocation instants (not the limits themselves)
+    base = planner._exceeded_instants(plan, n=801)
+    S = plan.sample(np.linspace(0.0, plan.duration, 801))
+    thrust = S["robots"]["cf1"]["thrust"][1:-1]
+    level = float(np.quantile(thrust, 0.95))
+    first = np.flatnonzero(fam == "thrust")[0]  # cf1's thrust row comes first
+    ub[first] = level
+    saved = planner.instant_rows
+    planner.instant_rows = (lb, ub)
+    try:
+        tau = planner._exceeded_instants(plan, n=801)
+    finally:
+        planner.instant_rows = saved
+    want = np.union1d(base, np.linspace(0.0, 1.0, 801)[1:-1][thrust > level])
+    assert base.size < 20 and want.size > base.size + 30 and want.size <= planner.N
+    np.testing.assert_allclose(tau, want, atol=1e-12)
