@@ -208,8 +208,7 @@ class Planner:
         self._last = None
         self._scale = None
         self._exact = None
-        self._rest_checked = {}
-        self._rest_cache = {}
+        self._statics = {}  # rest states already solved/checked (re-solves keep their start)
         self._build()
 
     # -- layout --------------------------------------------------------------------------------
@@ -457,27 +456,33 @@ class Planner:
         """Output positions of a rest state given as SPEC's start/goal spec (the statics are
         solved once per spec: re-solves with the problem's own start reuse them)."""
         from ..problem import rest_positions
-        key = repr(spec)
-        if key not in self._rest_cache:
-            if len(self._rest_cache) > 64:
-                self._rest_cache.clear()
+        def compute():
             P = rest_positions(self.problem, spec)
-            self._rest_cache[key] = {q: P[q - 1].copy() for q in self.outputs}
-        return {q: v.copy() for q, v in self._rest_cache[key].items()}
+            return {q: P[q - 1].copy() for q in self.outputs}
+
+        out = self._remember(("spec", repr(spec)), compute)
+        return {q: v.copy() for q, v in out.items()}
 
     def _check_rest(self, outputs: dict, which: str):
+        def compute():
+            S = self.fm.static_state(outputs)
+            for c in self.families:
+                v, where = c.worst(S)
+                if v > 0:
+                    raise InfeasibleError(f"the {which} rest state violates {where}",
+                                          limit=where)
+            return S
+
         key = (which, tuple(np.asarray(outputs[q], float).tobytes() for q in self.outputs))
-        if key in self._rest_checked:  # re-solves keep their start: check it once
-            return self._rest_checked[key]
-        S = self.fm.static_state(outputs)
-        for c in self.families:
-            v, where = c.worst(S)
-            if v > 0:
-                raise InfeasibleError(f"the {which} rest state violates {where}", limit=where)
-        if len(self._rest_checked) > 64:
-            self._rest_checked.clear()
-        self._rest_checked[key] = S
-        return S
+        return self._remember(key, compute)
+
+    def _remember(self, key, compute):
+        """``compute()`` once per key (bounded; a raised error is not remembered)."""
+        if key not in self._statics:
+            if len(self._statics) > 128:
+                self._statics.clear()
+            self._statics[key] = compute()
+        return self._statics[key]
 
     # -- initial guess -------------------------------------------------------------------------
     def _guess(self, start, goal, T):
