@@ -4,6 +4,12 @@ Users give start and goal by robot positions because the chain is extremely sens
 change in the spacing of two output points moves the robots by centimetres.  The statics are
 solved as the minimum of the potential energy (gravity + springs) over the free points, with an
 analytic gradient and Hessian, so the result is the *stable* rest shape to machine precision.
+
+:class:`Statics` is the reusable solver: a damped Newton method on the energy (the Hessian
+shifted until positive definite, a backtracking line search), warm-started from a nearby rest
+shape.  Along a path of robot positions (:meth:`Statics.along`) each shape starts from the
+previous one (continuation), which is how the planner's quasi-static initial guess and its
+collision-free front end follow the equilibrium manifold.
 """
 from __future__ import annotations
 
@@ -13,17 +19,8 @@ from scipy.optimize import minimize
 from .errors import EquilibriumError
 from .model import CableSystem
 
-__all__ = ["equilibrium_from_robots", "equilibrium_from_outputs", "check_tensions"]
-
-
-def _segments(system: CableSystem):
-    """(a, b, k, l) per segment, point indices 0-based, -1 = anchor."""
-    segs = []
-    if system.anchor is not None:
-        segs.append((-1, 0, system.anchor.stiffness, system.anchor.rest_length))
-    for s in range(system.n - 1):
-        segs.append((s, s + 1, system.stiffness[s], system.rest_lengths[s]))
-    return segs
+__all__ = ["Statics", "equilibrium_from_robots", "equilibrium_from_outputs", "check_tensions",
+           "rest_state"]
 
 
 def _initial_guess(system: CableSystem, fixed: dict) -> np.ndarray:
@@ -48,6 +45,252 @@ def _initial_guess(system: CableSystem, fixed: dict) -> np.ndarray:
     return P
 
 
+class Statics:
+    """The potential energy of a cable with its robot points held, and its stable minimum.
+
+    Parameters
+    ----------
+    system : the cable and robots (the robots' points are the held ones).
+
+    Notes
+    -----
+    Energy ``E(P) = g sum_i m_i z_i + sum_s k_s (|d_s| - l_s)^2 / 2`` over the free points (the
+    robots' own mass does not move them: they are held).  Gradient and Hessian are assembled
+    from the segments' 3x3 blocks (vectorized); the solve is Newton's method with a Hessian
+    shifted to be positive definite and a backtracking line search on ``E``, so every step
+    descends and the result is a local minimum (a stable rest shape).
+    """
+
+    def __init__(self, system: CableSystem):
+        self.system = system
+        n = system.n
+        self.held = [r.point - 1 for r in system.robots]  # 0-based, in robot order
+        self.free = np.array([i for i in range(n) if i not in self.held], dtype=int)
+        self.anchor = (None if system.anchor is None
+                       else np.asarray(system.anchor.position, float))
+        a, b, k, l = [], [], [], []
+        if system.anchor is not None:
+            a.append(-1), b.append(0), k.append(system.anchor.stiffness)
+            l.append(system.anchor.rest_length)
+        for s in range(n - 1):
+            a.append(s), b.append(s + 1), k.append(system.stiffness[s])
+            l.append(system.rest_lengths[s])
+        self.sa, self.sb = np.array(a), np.array(b)
+        self.k, self.l = np.array(k, float), np.array(l, float)
+        self.weight = system.gravity * np.asarray(system.masses, float)
+        # position in the free-variable vector of each segment end (-1: held or anchor)
+        idx = -np.ones(n + 1, dtype=int)
+        idx[self.free] = np.arange(self.free.size)
+        self._ia = np.where(self.sa >= 0, idx[np.maximum(self.sa, 0)], -1)
+        self._ib = idx[self.sb]
+        # where each segment's 3x3 block lands in the free points' Hessian (flat indices)
+        m = self.free.size
+        rows, signs, segs = [], [], []
+        ij = np.arange(3)
+        for s, (ia_, ib_) in enumerate(zip(self._ia, self._ib)):
+            for u, v, sg in ((ia_, ia_, 1.0), (ib_, ib_, 1.0), (ia_, ib_, -1.0), (ib_, ia_, -1.0)):
+                if u >= 0 and v >= 0:
+                    r_ = (3 * u + ij)[:, None] * (3 * m) + (3 * v + ij)[None, :]
+                    rows.append(r_.ravel())
+                    signs.append(np.full(9, sg))
+                    segs.append(s)
+        self._hess_layout = ((np.concatenate(rows) if rows else np.zeros(0, int)),
+                             (np.concatenate(signs) if signs else np.zeros(0)),
+                             np.array(segs, dtype=int))
+
+    # -- energy ---------------------------------------------------------------------------
+    def _positions(self, P):
+        """(S, 3) segment vectors d_s = P[b] - P[a] (the anchor for a = -1)."""
+        A = np.where(self.sa[:, None] >= 0, P[np.maximum(self.sa, 0)],
+                     self.anchor if self.anchor is not None else 0.0)
+        return P[self.sb] - A
+
+    def energy(self, P: np.ndarray, hessian: bool = True):
+        """(E, grad (3 m,), H (3 m, 3 m) or None) over the m free points of positions P (n, 3)."""
+        d = self._positions(P)
+        L = np.linalg.norm(d, axis=1)
+        E = float(self.weight[self.free] @ P[self.free, 2]) + 0.5 * float(
+            self.k @ (L - self.l) ** 2)
+        m = self.free.size
+        gs = (self.k * (1.0 - self.l / L))[:, None] * d  # dE/d(d_s)
+        grad = np.zeros((m, 3))
+        np.add.at(grad, self._ib[self._ib >= 0], gs[self._ib >= 0])
+        ia = self._ia >= 0
+        np.add.at(grad, self._ia[ia], -gs[ia])
+        grad[:, 2] += self.weight[self.free]
+        if not hessian:
+            return E, grad.ravel(), None
+        eye = np.eye(3)
+        Hd = (self.k * (1.0 - self.l / L))[:, None, None] * eye + \
+            (self.k * self.l / L ** 3)[:, None, None] * d[:, :, None] * d[:, None, :]
+        idx, sign, seg = self._hess_layout
+        H = np.bincount(idx, weights=sign * Hd.reshape(-1, 9)[seg].ravel(),
+                        minlength=9 * m * m)
+        return E, grad.ravel(), H.reshape(3 * m, 3 * m)
+
+    # -- solve ----------------------------------------------------------------------------
+    def _fixed(self, robot_positions) -> dict:
+        out = {}
+        for r in self.system.robots:
+            if r.name not in robot_positions:
+                raise EquilibriumError(f"no position given for robot {r.name}")
+            out[r.point - 1] = np.asarray(robot_positions[r.name], float)
+        return out
+
+    def solve(self, robot_positions: dict, guess: np.ndarray | None = None,
+              tol: float = 1e-10, max_iter: int = 60) -> np.ndarray:
+        """Stable rest positions (n, 3) with the robots at ``robot_positions``
+        ({name: (3,)}), Newton from ``guess`` (n, 3) or from a sagging line.
+
+        Raises EquilibriumError when the statics do not converge or the shape found is
+        unstable.  No tension check here (see :func:`check_tensions`).
+        """
+        fixed = self._fixed(robot_positions)
+        P = (_initial_guess(self.system, fixed) if guess is None
+             else np.array(guess, float, copy=True))
+        for i, p in fixed.items():
+            P[i] = p
+        if self.free.size == 0:
+            return P
+        scale = max(1.0, float(self.weight.max()))
+        ok = self._newton(P, tol * scale, max_iter)
+        if not ok:  # a hard start (a far guess): scipy's trust region, then Newton again
+            P = self._trust_region(P if guess is not None else
+                                   _initial_guess(self.system, fixed))
+            ok = self._newton(P, tol * scale, max_iter)
+        E, g, H = self.energy(P)
+        if not ok or not np.all(np.isfinite(P)):
+            raise EquilibriumError("the statics did not converge: no rest shape for these "
+                                   "robot positions")
+        if np.linalg.eigvalsh(H).min() < -1e-9:
+            raise EquilibriumError("the rest shape for these robot positions is unstable")
+        return P
+
+    def _newton(self, P, gtol, max_iter) -> bool:
+        """In place: damped Newton on the free points; True when |grad| <= gtol."""
+        free = self.free
+        for _ in range(max_iter):
+            E, g, H = self.energy(P)
+            gn = np.abs(g).max()
+            if not np.isfinite(gn):
+                return False
+            if gn <= gtol:
+                return True
+            shift = 0.0
+            for _ in range(30):
+                try:
+                    Lc = np.linalg.cholesky(H + shift * np.eye(H.shape[0]))
+                    break
+                except np.linalg.LinAlgError:
+                    shift = max(2.0 * shift, 1e-6 * max(1.0, np.abs(H).max()))
+            else:
+                return False
+            step = -np.linalg.solve(Lc.T, np.linalg.solve(Lc, g)).reshape(-1, 3)
+            x0 = P[free].copy()
+            t, slope = 1.0, float(g @ step.ravel())
+            while t > 1e-10:
+                P[free] = x0 + t * step
+                E1 = self.energy(P, hessian=False)[0]
+                if np.isfinite(E1) and E1 <= E + 1e-4 * t * slope + 1e-15 * abs(E):
+                    break
+                t *= 0.5
+            else:
+                P[free] = x0
+                return False
+        return bool(np.abs(self.energy(P, hessian=False)[1]).max() <= gtol)
+
+    def _trust_region(self, P):
+        free = self.free
+
+        def unpack(x):
+            Q = P.copy()
+            Q[free] = x.reshape(-1, 3)
+            return Q
+
+        cache = {}
+
+        def f(x):
+            key = x.tobytes()
+            if key not in cache:
+                cache.clear()
+                cache[key] = self.energy(unpack(x))
+            return cache[key]
+
+        res = minimize(lambda x: f(x)[0], P[free].ravel(), jac=lambda x: f(x)[1],
+                       hess=lambda x: f(x)[2], method="trust-exact",
+                       options={"gtol": 1e-13, "maxiter": 2000})
+        return unpack(res.x)
+
+    def along(self, robot_path: np.ndarray, guess: np.ndarray | None = None) -> np.ndarray:
+        """Rest shapes (N, n, 3) along robot positions ``robot_path`` (N, nR, 3), robots in
+        ``system.robots`` order; each solve starts from the previous shape (continuation).
+
+        A step that does not converge from the previous shape is split in two (up to 6
+        times), so a coarse path still follows one branch of the equilibrium manifold.
+        """
+        names = [r.name for r in self.system.robots]
+        out = np.zeros((len(robot_path), self.system.n, 3))
+        prev_R, prev_P = None, guess
+        for i, R in enumerate(np.asarray(robot_path, float)):
+            if prev_P is None:
+                out[i] = prev_P = self.solve(dict(zip(names, R)))
+            else:
+                out[i] = prev_P = self._continue(prev_R, prev_P, R, names, 0)
+            prev_R = R
+        return out
+
+    def _continue(self, R0, P0, R1, names, depth):
+        try:
+            return self.solve(dict(zip(names, R1)), guess=P0 + self._shift(R0, R1, P0),
+                              max_iter=40)
+        except EquilibriumError:
+            if depth >= 6 or R0 is None:
+                raise
+            Rm = 0.5 * (R0 + R1)
+            Pm = self._continue(R0, P0, Rm, names, depth + 1)
+            return self._continue(Rm, Pm, R1, names, depth + 1)
+
+    def _shift(self, R0, R1, P0):
+        """Predictor: move the free points with the mean displacement of the robots."""
+        if R0 is None:
+            return 0.0
+        return (np.asarray(R1) - np.asarray(R0)).mean(axis=0)[None, :] * \
+            np.isin(np.arange(self.system.n), self.free)[:, None]
+
+
+def rest_state(system: CableSystem, P: np.ndarray) -> dict:
+    """The rest state of shapes ``P`` (N, n, 3) (or (n, 3)) in :meth:`FlatMap.evaluate`'s layout
+    (the quantities the limits read): ``p``, ``tension`` (N, S) and, per robot, ``thrust``,
+    ``thrust_vector``, ``tilt`` and a zero ``omega``.
+
+    At rest each robot's thrust vector balances its weight and the springs' pull (eq. 2a with
+    no acceleration): ``f_q = m̄_q g e3 - F_q + F_{q-1}``.
+    """
+    P = np.asarray(P, float)
+    if P.ndim == 2:
+        P = P[None]
+    N = P.shape[0]
+    F, F0 = system.segment_forces(P)  # F[:, s-1]: force of segment s on point s
+    out = {"p": P, "tension": system.tensions(P), "robots": {}}
+    g = system.gravity
+    for r in system.robots:
+        q = r.point
+        f = np.zeros((N, 3))
+        f[:, 2] = system.point_mass_total(q) * g
+        if q <= system.n - 1:
+            f -= F[:, q - 1]
+        if q >= 2:
+            f += F[:, q - 2]
+        elif F0 is not None:
+            f -= F0
+        thrust = np.linalg.norm(f, axis=1)
+        out["robots"][r.name] = {
+            "thrust": thrust, "thrust_vector": f,
+            "tilt": np.arccos(np.clip(f[:, 2] / np.maximum(thrust, 1e-300), -1.0, 1.0)),
+            "omega": np.zeros((N, 3))}
+    return out
+
+
 def equilibrium_from_robots(system: CableSystem, robot_positions: dict,
                             tension_min: float | None = 0.0) -> np.ndarray:
     """Stable rest positions (n, 3) of every point with the robots held at given positions.
@@ -55,81 +298,7 @@ def equilibrium_from_robots(system: CableSystem, robot_positions: dict,
     ``robot_positions`` maps robot name -> (3,) position.  Raises EquilibriumError when the
     statics have no solution or a segment's tension is below ``tension_min``.
     """
-    fixed = {}
-    for r in system.robots:
-        if r.name not in robot_positions:
-            raise EquilibriumError(f"no position given for robot {r.name}")
-        fixed[r.point - 1] = np.asarray(robot_positions[r.name], float)
-    free = [i for i in range(system.n) if i not in fixed]
-    P0 = _initial_guess(system, fixed)
-    anchor = None if system.anchor is None else np.asarray(system.anchor.position, float)
-    segs = _segments(system)
-    g = system.gravity
-    m = system.masses
-    idx = {i: j for j, i in enumerate(free)}
-
-    def unpack(x):
-        P = P0.copy()
-        if free:
-            P[free] = x.reshape(-1, 3)
-        return P
-
-    def pos(P, i):
-        return anchor if i == -1 else P[i]
-
-    def energy(x):
-        P = unpack(x)
-        E = g * float(np.dot(m[free], P[free, 2])) if free else 0.0
-        grad = np.zeros((len(free), 3))
-        H = np.zeros((3 * len(free), 3 * len(free)))
-        for a, b, k, l in segs:
-            d = pos(P, b) - pos(P, a)
-            L = np.linalg.norm(d)
-            E += 0.5 * k * (L - l) ** 2
-            gb = k * (1.0 - l / L) * d
-            Hd = k * ((1.0 - l / L) * np.eye(3) + (l / L ** 3) * np.outer(d, d))
-            for i, sgn in ((b, 1.0), (a, -1.0)):
-                if i in idx:
-                    grad[idx[i]] += sgn * gb
-            for i, si in ((a, -1.0), (b, 1.0)):
-                for j, sj in ((a, -1.0), (b, 1.0)):
-                    if i in idx and j in idx:
-                        H[3 * idx[i]:3 * idx[i] + 3, 3 * idx[j]:3 * idx[j] + 3] += si * sj * Hd
-        for i in free:
-            grad[idx[i], 2] += g * m[i]
-        return E, grad.ravel(), H
-
-    if free:
-        cache = {}
-
-        def f(x):
-            key = x.tobytes()
-            if key not in cache:
-                cache.clear()
-                cache[key] = energy(x)
-            return cache[key]
-
-        res = minimize(lambda x: f(x)[0], P0[free].ravel(), jac=lambda x: f(x)[1],
-                       hess=lambda x: f(x)[2], method="trust-exact",
-                       options={"gtol": 1e-13, "maxiter": 2000})
-        x = res.x
-        # polish with Newton steps on the gradient (machine precision matters here)
-        for _ in range(5):
-            _, gr, H = energy(x)
-            try:
-                x = x - np.linalg.solve(H, gr)
-            except np.linalg.LinAlgError:
-                break
-        _, gr, H = energy(x)
-        scale = g * max(m.max(), 1e-12)
-        if not np.all(np.isfinite(x)) or np.abs(gr).max() > 1e-8 * max(scale, 1.0):
-            raise EquilibriumError("the statics did not converge: no rest shape for these "
-                                   "robot positions")
-        if np.linalg.eigvalsh(H).min() < -1e-9:
-            raise EquilibriumError("the rest shape for these robot positions is unstable")
-        P = unpack(x)
-    else:
-        P = P0
+    P = Statics(system).solve(robot_positions)
     if tension_min is not None:
         check_tensions(system, P, tension_min)
     return P
