@@ -183,7 +183,7 @@ def test_robot_csv(name, rate):
     n_expected = int(math.floor(plan.duration * rate + 1e-9)) + 1
     for r in s.robots:
         header, A, text = read_csv(files[f"robots/{r.name}.csv"])
-        assert header == SPEC_ROBOT_COLUMNS
+        assert header[:len(SPEC_ROBOT_COLUMNS)] == SPEC_ROBOT_COLUMNS  # extra columns after
         assert not re.search(r"nan|inf", text, re.I)
         assert np.all(np.isfinite(A))
         col = {c: A[:, k] for k, c in enumerate(header)}

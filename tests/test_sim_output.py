@@ -84,8 +84,9 @@ def test_divergence_written_to_summary(tmp_path):
 
 
 # -- the subcommand --------------------------------------------------------------------------
-def _make_plan_dir(tmp_path):
-    """A real Plan (B-spline outputs through the smoothstep move) saved with Plan.save."""
+def _make_plan_dir(tmp_path, duration=2.0, dx=0.4):
+    """A real Plan (B-spline outputs through the smoothstep move of ``dx`` m along x in
+    ``duration`` s) saved with Plan.save."""
     import cableplan.planner  # noqa: F401  (plan <-> planner import order, see report)
     from cableplan.bspline import BSplineBasis
     from cableplan.plan import Plan
@@ -101,9 +102,9 @@ def _make_plan_dir(tmp_path):
         "robots": [{"name": r.name, "point": r.point, "mass": r.mass,
                     "inertia": list(r.inertia), "thrust_max": r.thrust_max}
                    for r in s.robots],
-        "task": {"duration": 2.0,
+        "task": {"duration": duration,
                  "start": {"robots": {"cf1": [0.0, -0.2, 1.0], "cf2": [0.0, 0.2, 1.0]}},
-                 "goal": {"robots": {"cf1": [0.4, -0.2, 1.0], "cf2": [0.4, 0.2, 1.0]}}},
+                 "goal": {"robots": {"cf1": [dx, -0.2, 1.0], "cf2": [dx, 0.2, 1.0]}}},
         "constraints": {"floor": 0.0},
     }
     prob = parse_problem(data)
@@ -114,7 +115,7 @@ def _make_plan_dir(tmp_path):
     sv = smoothstep(fm.order)(tau)
     coeffs = {q: basis.rest_fit(tau, P0[q - 1] + (P1[q - 1] - P0[q - 1]) * sv[:, None],
                                 P0[q - 1], P1[q - 1], fm.order) for q in fm.outputs}
-    plan = Plan(prob, basis, coeffs, 2.0, info={"success": True, "status": "solved"})
+    plan = Plan(prob, basis, coeffs, duration, info={"success": True, "status": "solved"})
     d = tmp_path / "plan"
     plan.save(d)
     return d, data

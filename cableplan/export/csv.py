@@ -1,4 +1,12 @@
-"""Dense full-state references (SPEC section 3): robots/NAME.csv and cable.csv, and the NPZ."""
+"""Dense full-state references (SPEC section 3): robots/NAME.csv and cable.csv, and the NPZ.
+
+robots/NAME.csv has the SPEC's columns, then ``ax_cmd, ay_cmd, az_cmd``: the acceleration
+setpoint to stream with ``cmdFullState``.  A Crazyflie's onboard controller commands the thrust
+vector ``m (a_sp + g e3)`` from its own mass ``m`` (the firmware's ``ctrlLee.mass``, set to the
+robot's ``mass``) and its ``g`` = 9.81 m/s^2; with ``a_cmd = f_d / m - g e3``, f_d the planned
+thrust vector (cable forces and the held point's mass included), that is exactly the planned
+thrust.  ``ax, ay, az`` stay the robot's true (kinematic) acceleration.
+"""
 from __future__ import annotations
 
 import io
@@ -6,11 +14,23 @@ import io
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-__all__ = ["ROBOT_COLUMNS", "robot_table", "cable_table", "table_text", "npz_bytes",
+__all__ = ["ROBOT_COLUMNS", "SPEC_ROBOT_COLUMNS", "CRAZYFLIE_GRAVITY", "robot_table",
+           "accel_setpoint", "cable_table", "table_text", "npz_bytes",
            "quaternions"]
 
-ROBOT_COLUMNS = ("t,x,y,z,vx,vy,vz,ax,ay,az,jx,jy,jz,sx,sy,sz,yaw,yaw_rate,thrust,"
-                 "qw,qx,qy,qz,wx,wy,wz,tau_x,tau_y,tau_z").split(",")
+SPEC_ROBOT_COLUMNS = ("t,x,y,z,vx,vy,vz,ax,ay,az,jx,jy,jz,sx,sy,sz,yaw,yaw_rate,thrust,"
+                      "qw,qx,qy,qz,wx,wy,wz,tau_x,tau_y,tau_z").split(",")
+ROBOT_COLUMNS = SPEC_ROBOT_COLUMNS + ["ax_cmd", "ay_cmd", "az_cmd"]
+#: ``GRAVITY_MAGNITUDE`` of the Crazyflie firmware, m/s^2
+CRAZYFLIE_GRAVITY = 9.81
+
+
+def accel_setpoint(thrust_vector: np.ndarray, mass: float) -> np.ndarray:
+    """(N, 3) m/s^2: the acceleration setpoint a with mass (a + g e3) = thrust_vector (N, 3) N,
+    g = CRAZYFLIE_GRAVITY, ``mass`` the onboard controller's mass parameter in kg."""
+    a = np.asarray(thrust_vector, float) / float(mass)
+    a[:, 2] -= CRAZYFLIE_GRAVITY
+    return a
 
 
 def quaternions(R: np.ndarray) -> np.ndarray:
@@ -26,12 +46,14 @@ def quaternions(R: np.ndarray) -> np.ndarray:
 
 
 def robot_table(S: dict, robot, point: int) -> np.ndarray:
-    """(N, 29) rows of one robot's full-state reference in ROBOT_COLUMNS order."""
+    """(N, 32) rows of one robot's full-state reference in ROBOT_COLUMNS order (the acceleration
+    setpoint with the robot's own ``mass``)."""
     i = point - 1
     R = S["robots"][robot.name]
     cols = [S["t"][:, None], S["p"][:, i], S["v"][:, i], S["acc"][:, i], S["jerk"][:, i],
             S["snap"][:, i], R["yaw"][:, None], R["yaw_rate"][:, None], R["thrust"][:, None],
-            quaternions(R["R"]), R["omega"], R["torque"]]
+            quaternions(R["R"]), R["omega"], R["torque"],
+            accel_setpoint(R["thrust_vector"], robot.mass)]
     return np.hstack(cols)
 
 

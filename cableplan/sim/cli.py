@@ -2,7 +2,9 @@
 
 ``cableplan simulate DIR [--cable OTHER.yaml] [--feedback integral] [--ki K] ...`` loads the plan
 in DIR (``cableplan.plan.load_plan``), flies it in closed loop and writes DIR/sim/ (see
-:func:`cableplan.sim.output.write_sim`).  Wire it in with ``register(subparsers)``.
+:func:`cableplan.sim.output.write_sim`).  ``--setpoints fullstate|poly`` flies the exported
+files through the firmware's controller instead of the plan's exact feed-forward
+(:mod:`cableplan.sim.setpoints`).  Wire it in with ``register(subparsers)``.
 """
 from __future__ import annotations
 
@@ -83,13 +85,15 @@ def cmd_simulate(args) -> int:
                            f"directory {args.dir!r}")
     plan = load_plan(args.dir)
     true = load_true_system(args.cable, plan.system) if args.cable else None
+    source, fw_gains = _onboard_options(args, plan)
     if t_end is None:
         t_end = plan.duration + (hold or 0.0)
     feedback = None if args.feedback == "none" else args.feedback
     try:
         res = simulate(plan, true_system=true, feedback=feedback, ki=ki, dt=dt, t_end=t_end,
                        wind=wind, noise=noise, initial_error=init, motor_tau=motor_tau,
-                       seed=args.seed, progress=not args.quiet)
+                       seed=args.seed, progress=not args.quiet, setpoints=source,
+                       firmware_gains=fw_gains)
     except (ValueError, TypeError) as exc:
         if isinstance(exc, ProblemError):
             raise
@@ -98,7 +102,8 @@ def cmd_simulate(args) -> int:
     s = res.summary
     if not args.quiet:
         print(f"simulated {s['simulated_s']:.2f} s ({s['real_time_factor']:.1f}x real time), "
-              f"feedback {res.settings['feedback']}: output RMS {1e3 * s['output_rms_m']:.2f} "
+              f"setpoints {res.settings['setpoints']}, feedback {res.settings['feedback']}: "
+              f"output RMS {1e3 * s['output_rms_m']:.2f} "
               f"mm, max {1e3 * s['output_max_m']:.2f} mm; robot RMS "
               f"{1e3 * s['robot_rms_m']:.2f} mm; min tension {s['min_tension_N']:.4g} N; "
               f"max thrust {s['max_thrust_N']:.4g} N")
@@ -106,6 +111,44 @@ def cmd_simulate(args) -> int:
     if res.diverged:
         print(f"cableplan: simulation diverged: {res.reason}", file=sys.stderr)
     return 0
+
+
+def _onboard_options(args, plan):
+    """(setpoint source or None, FirmwareGains or None) from the --setpoints flags."""
+    import numpy as np
+
+    from .firmware import FIRMWARE_GRAVITY, FirmwareGains
+    from .setpoints import setpoint_source
+    latency = _nonneg(args.latency, "--latency")
+    fki = _nonneg(args.firmware_ki, "--firmware-ki")
+    if args.setpoints == "plan":
+        for flag, v in (("--latency", args.latency), ("--accel", args.accel),
+                        ("--firmware-mass", args.firmware_mass), ("--firmware-ki", fki)):
+            if v is not None:
+                raise ProblemError(flag, "--setpoints fullstate or poly (it sets what the "
+                                   "onboard controller gets)")
+        return None, None
+    if args.feedback != "none":
+        raise ProblemError("--feedback", "none with --setpoints fullstate|poly (the output "
+                           "feedback recomputes the plan's references)", args.feedback)
+    names = [r.name for r in plan.system.robots]
+    source = setpoint_source(args.setpoints, args.dir, names, accel=args.accel or "cmd",
+                             latency=latency or 0.0)
+    mass = None
+    if args.firmware_mass not in (None, "robot"):
+        if args.firmware_mass == "hover":
+            S = plan.sample(np.array([0.0]))
+            mass = {nm: float(S["robots"][nm]["thrust_vector"][0, 2]) / FIRMWARE_GRAVITY
+                    for nm in names}
+        else:
+            try:
+                mass = float(args.firmware_mass)
+            except ValueError:
+                mass = -1.0
+            if not (math.isfinite(mass) and mass > 0):
+                raise ProblemError("--firmware-mass", "'robot', 'hover' or a mass in kg > 0",
+                                   args.firmware_mass)
+    return source, FirmwareGains(mass=mass, Kpos_I=(fki or 0.0,) * 3)
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -141,6 +184,24 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--motor-tau", type=float, default=None, metavar="S",
                    help="first-order motor lag time constant in s (default none)")
     p.add_argument("--seed", type=int, default=0, help="seed of the noise and gusts")
+    p.add_argument("--setpoints", choices=("plan", "fullstate", "poly"), default="plan",
+                   help="what each robot's controller gets: the plan's exact feed-forward "
+                   "(default), robots/NAME.csv streamed with cmdFullState at 100 Hz, or "
+                   "robots/NAME.poly.csv on the high-level commander; with fullstate|poly "
+                   "each robot flies the firmware's controller_lee.c (500 Hz)")
+    p.add_argument("--latency", type=float, default=None, metavar="S",
+                   help="radio latency in s: each fullstate packet (or the poly start) "
+                   "arrives S late (default 0)")
+    p.add_argument("--accel", choices=("cmd", "kinematic"), default=None,
+                   help="fullstate: stream ax_cmd,ay_cmd,az_cmd (default: the planned cable "
+                   "pull folded in) or the kinematic ax,ay,az")
+    p.add_argument("--firmware-mass", metavar="KG|robot|hover", default=None,
+                   help="the onboard controller's mass (ctrlLee.mass): the robot's own "
+                   "(default), 'hover' (planned start thrust / g, the cable's share included) "
+                   "or a number in kg")
+    p.add_argument("--firmware-ki", type=float, default=None, metavar="K",
+                   help="the onboard position integral gain ctrlLee.Kpos_I, 1/s^3 (firmware "
+                   "default 0)")
     p.add_argument("--rate", type=float, default=100.0, metavar="HZ",
                    help="sample rate of trajectory.csv (default 100)")
     p.add_argument("--animate", action="store_true", help="also write animation.gif")

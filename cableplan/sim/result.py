@@ -106,6 +106,7 @@ def summarize(res: SimResult) -> dict:
         "max_thrust_N": fin(float(np.max(res.thrust))),
         "min_thrust_N": fin(float(np.min(res.thrust))),
         "diverged": bool(res.diverged),
+        "setpoints": res.settings.get("setpoints", "plan"),
         "reason": res.reason,
         "t_diverged_s": res.t_diverged,
         "output_rms_per_point_m": {str(q): fin(_rms(e[:, a])) for a, q in

@@ -49,8 +49,10 @@ from .control import Gains
 from .divergence import first_divergence
 from .dynamics import Dynamics
 from .feedback import FeedbackChunks, map_function, taylor_matrix
+from .firmware import ATTITUDE_RATE_HZ, FirmwareGains
 from .initial import check_true_system, initial_state, robot_refs, same_cable, sample_grid
 from .loop import NOISE_SIZE, OUT_SIZE, Progress, closed_loop_function, run_loop
+from .onboard import hover_integrals, onboard_step_function
 from .options import InitialError, Limits, Noise, Wind, coerce
 from .result import SimResult, summarize
 
@@ -66,7 +68,7 @@ def simulate(reference, true_system: CableSystem | None = None, feedback: str | 
              initial_error=None, motor_tau: float | None = None, seed: int = 0,
              gains: Gains | None = None, substeps: int = 1, feedback_rate: float = 100.0,
              limits: Limits | None = None, chunk: float = 0.5, progress: bool = False,
-             ) -> SimResult:
+             setpoints=None, firmware_gains: FirmwareGains | None = None) -> SimResult:
     """Simulate the closed loop on ``reference`` (see the module docstring).
 
     Parameters
@@ -90,6 +92,13 @@ def simulate(reference, true_system: CableSystem | None = None, feedback: str | 
     limits : :class:`Limits` of divergence.
     chunk : s of simulated time per compiled call (open loop on the cable).
     progress : print a progress bar on stderr.
+    setpoints : None or ``'plan'`` (each controller gets the plan's exact references, Lee
+        control with the cable forces fed forward), or a setpoint source of
+        :mod:`cableplan.sim.setpoints` (``FullStateStream``, ``PolyCommander``): each robot
+        then flies the firmware's controller (:mod:`cableplan.sim.firmware`) at 500 Hz on what
+        the source delivers, ``dt`` being the integration step (a divisor of 2 ms).
+    firmware_gains : :class:`~cableplan.sim.firmware.FirmwareGains` of the onboard controller
+        (default the firmware's).
     """
     t_wall0 = time.perf_counter()
     planning, fm = reference.system, reference.flatmap
@@ -99,6 +108,13 @@ def simulate(reference, true_system: CableSystem | None = None, feedback: str | 
         feedback = None
     if feedback not in (None, "integral"):
         raise ValueError(f"feedback must be None or 'integral', got {feedback!r}")
+    source = None if setpoints in (None, "plan") else setpoints
+    if source is not None and not hasattr(source, "setpoints"):
+        raise ValueError(f"setpoints must be None, 'plan' or a setpoint source, got "
+                         f"{setpoints!r}")
+    if source is not None and feedback:
+        raise ValueError("feedback 'integral' needs setpoints 'plan' (the output feedback "
+                         "recomputes the plan's references)")
     ki = np.broadcast_to(np.asarray(ki, float), (3,)).copy()
     if np.any(ki < 0) or not np.all(np.isfinite(ki)):
         raise ValueError("ki must be >= 0")
@@ -119,10 +135,11 @@ def simulate(reference, true_system: CableSystem | None = None, feedback: str | 
     gains = Gains() if gains is None else gains
     rng = np.random.default_rng(seed)
     floor = _floor(limits, reference)
-    K = int(round(t_end / dt))
+    h, n_sub = (dt, substeps) if source is None else _onboard_period(dt, substeps)
+    K = int(round(t_end / h))
     if K < 1:
-        raise ValueError(f"t_end ({t_end:g} s) must be at least one step dt ({dt:g} s)")
-    t = np.arange(K + 1) * dt
+        raise ValueError(f"t_end ({t_end:g} s) must be at least one control step ({h:g} s)")
+    t = np.arange(K + 1) * h
     nR, n = len(true.robots), true.n
     names = tuple(r.name for r in true.robots)
 
@@ -136,12 +153,21 @@ def simulate(reference, true_system: CableSystem | None = None, feedback: str | 
     x0, start_note = initial_state(dyn, planning, S, ie)
 
     # -- disturbances, drawn up front (reproducible) ----------------------------------------
-    wind_f = wind.forces(K, dt, true, rng).reshape(K, 3 * n)
+    wind_f = wind.forces(K, h, true, rng).reshape(K, 3 * n)
     meas_noise = _measurement_noise(noise, K, nR, rng)
 
     # -- compile the loop and run it chunk by chunk -------------------------------------------
     t_setup = time.perf_counter()
-    step = closed_loop_function(dyn, planning, gains, dt, substeps)
+    if source is None:
+        step = closed_loop_function(dyn, planning, gains, dt, substeps)
+        refs = ref_nom.reshape(K + 1, -1)
+    else:                                 # the firmware's controller on the files' setpoints
+        fw_gains = FirmwareGains() if firmware_gains is None else firmware_gains
+        step = onboard_step_function(dyn, fw_gains, h, n_sub)
+        refs = source.setpoints(t, names).reshape(K + 1, -1)
+        sp0 = refs[0].reshape(nR, -1)
+        x0 = np.concatenate([x0, hover_integrals(true, fw_gains, ref_nom[0, :, 6:9],
+                                                 sp0[:, 6:9])])
     block = None
     if feedback == "integral":
         block = FeedbackChunks(step, reference, t[0], K, dt, chunk, feedback_rate, ki,
@@ -153,18 +179,19 @@ def simulate(reference, true_system: CableSystem | None = None, feedback: str | 
     seg_rest = true.rest_lengths
 
     def check(xs, k):
-        return first_divergence(xs, L, true, floor, limits, robot_ref[k + 1:k + 1 + len(xs)],
-                                seg_rest)
+        return first_divergence(xs[:, :L.size], L, true, floor, limits,
+                                robot_ref[k + 1:k + 1 + len(xs)], seg_rest)
 
     bar = Progress(t_end, progress)
     t_loop = time.perf_counter()
-    out = run_loop(run, x0, [ref_nom.reshape(K + 1, -1), meas_noise, wind_f], K, steps, check,
-                   bar, t, block)
+    out = run_loop(run, x0, [refs, meas_noise, wind_f], K, steps, check, bar, t, block)
     K_eff = out.K_eff
     if block is not None:
         robot_cmd, correction = block.commands(out.extra, K)
     else:
         robot_cmd, correction = robot_ref.copy(), np.zeros_like(y_ref)
+        if source is not None:            # the position setpoints the robots were given
+            robot_cmd = refs.reshape(K + 1, nR, -1)[:, :, 0:3].copy()
     bar.close(t[K_eff])
 
     # -- the result, trimmed to the simulated part --------------------------------------------
@@ -173,7 +200,7 @@ def simulate(reference, true_system: CableSystem | None = None, feedback: str | 
     X, Y = out.X[sl], out.Y[sl]
     if K_eff >= 1:
         Y[K_eff] = Y[K_eff - 1]
-    st = L.unpack(X)
+    st = L.unpack(X[:, :L.size])
     Yr = Y.reshape(-1, nR, OUT_SIZE)
     if L.motor_lag:
         thrust, torque = st["motor"][..., 0], st["motor"][..., 1:4]
@@ -191,7 +218,13 @@ def simulate(reference, true_system: CableSystem | None = None, feedback: str | 
         "seed": seed, "wind": asdict(wind), "noise": asdict(noise),
         "initial_error": ie.to_dict(), "gains": gains.to_dict(),
         "integrator": "RKMK4 (Runge-Kutta-Munthe-Kaas, order 4) on SO(3) x R^m, fixed step",
-        "controller": "Lee-Leok-McClamroch 2010 geometric tracking, flatness feed-forward",
+        "controller": "Lee-Leok-McClamroch 2010 geometric tracking, flatness feed-forward"
+        if source is None else "Crazyflie firmware controller_lee.c (onboard: robot mass and "
+        "inertia only), 500 Hz",
+        "setpoints": "plan" if source is None else source.mode,
+        "setpoint_source": None if source is None else source.describe(),
+        "control_period_s": h,
+        "firmware_gains": None if source is None else fw_gains.to_dict(),
         "floor_m": floor, "true_cable_differs": not same_cable(planning, true),
         "start": start_note,
         "true_cable": {"masses": true.masses.tolist(), "rest_lengths": true.rest_lengths.tolist(),
@@ -208,6 +241,16 @@ def simulate(reference, true_system: CableSystem | None = None, feedback: str | 
         settings=settings, wall_time_s=wall, timing=timing)
     res.summary = summarize(res)
     return res
+
+
+def _onboard_period(dt: float, substeps: int) -> tuple:
+    """(controller period 1/500 s, integration steps per period) for the onboard modes."""
+    h = 1.0 / ATTITUDE_RATE_HZ
+    m = int(round(h / dt))
+    if m < 1 or abs(m * dt - h) > 1e-9 * h:
+        raise ValueError(f"dt ({dt:g} s) must divide the firmware's controller period "
+                         f"({h:g} s)")
+    return h, m * substeps
 
 
 def _floor(limits: Limits, reference) -> float:
