@@ -19,11 +19,21 @@ from ..model import CableSystem
 from .control import REF_SIZE, Gains, lee_control
 from .dynamics import Dynamics, expm_so3
 
-__all__ = ["closed_loop_function", "run_loop", "LoopRun", "Buffered", "Progress",
+__all__ = ["closed_loop_function", "measured_state", "run_loop", "LoopRun", "Buffered", "Progress",
            "NOISE_SIZE", "OUT_SIZE"]
 
 NOISE_SIZE = 12  # per robot: position (3), velocity (3), attitude (3, rotation vector), rate (3)
 OUT_SIZE = 5     # per robot: thrust command (saturated), torque (3), thrust before saturation
+
+
+def measured_state(x, L, system, j: int, nz):
+    """(position, velocity, attitude, body rate) of robot j as measured: the plant state ``x``
+    (layout L) plus the noise ``nz`` (NOISE_SIZE per robot), symbolic."""
+    i = system.robots[j].point - 1
+    nj = nz[NOISE_SIZE * j:NOISE_SIZE * (j + 1)]
+    n = system.n
+    return (x[3 * i:3 * i + 3] + nj[0:3], x[3 * n + 3 * i:3 * n + 3 * i + 3] + nj[3:6],
+            ca.reshape(x[L.R(j)], 3, 3) @ expm_so3(nj[6:9]), x[L.W(j)] + nj[9:12])
 
 
 def closed_loop_function(dyn: Dynamics, planning: CableSystem, gains: Gains, h: float,
@@ -44,12 +54,7 @@ def closed_loop_function(dyn: Dynamics, planning: CableSystem, gains: Gains, h: 
     w = ca.SX.sym("wind", 3 * s.n)
     u_parts, y_parts = [], []
     for j, r in enumerate(s.robots):
-        i = r.point - 1
-        nj = nz[NOISE_SIZE * j:NOISE_SIZE * (j + 1)]
-        pm = x[3 * i:3 * i + 3] + nj[0:3]
-        vm = x[3 * s.n + 3 * i:3 * s.n + 3 * i + 3] + nj[3:6]
-        Rm = ca.reshape(x[L.R(j)], 3, 3) @ expm_so3(nj[6:9])
-        Wm = x[L.W(j)] + nj[9:12]
+        pm, vm, Rm, Wm = measured_state(x, L, s, j, nz)
         f, M, fu = lee_control(pm, vm, Rm, Wm, ref[REF_SIZE * j:REF_SIZE * (j + 1)],
                                planning.point_mass_total(r.point), r.inertia, gains,
                                r.thrust_min, r.thrust_max)

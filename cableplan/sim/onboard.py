@@ -14,10 +14,10 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from .dynamics import Dynamics, expm_so3
+from .dynamics import Dynamics
 from .firmware import (FIRMWARE_GRAVITY, SETPOINT_SIZE, STATE_SIZE, FirmwareGains,
                        firmware_lee_control)
-from .loop import NOISE_SIZE
+from .loop import NOISE_SIZE, measured_state
 
 __all__ = ["onboard_step_function", "onboard_masses", "hover_integrals"]
 
@@ -75,12 +75,7 @@ def onboard_step_function(dyn: Dynamics, gains: FirmwareGains, h: float, n_sub: 
     xp = x[:L.size]
     u_parts, y_parts, c_next = [], [], []
     for j, r in enumerate(s.robots):
-        i = r.point - 1
-        nj = nz[NOISE_SIZE * j:NOISE_SIZE * (j + 1)]
-        pm = xp[3 * i:3 * i + 3] + nj[0:3]
-        vm = xp[3 * s.n + 3 * i:3 * s.n + 3 * i + 3] + nj[3:6]
-        Rm = ca.reshape(xp[L.R(j)], 3, 3) @ expm_so3(nj[6:9])
-        Wm = xp[L.W(j)] + nj[9:12]
+        pm, vm, Rm, Wm = measured_state(xp, L, s, j, nz)
         cj = x[L.size + STATE_SIZE * j:L.size + STATE_SIZE * (j + 1)]
         f, M, fu, cn = firmware_lee_control(
             pm, vm, Rm, Wm, sp[SETPOINT_SIZE * j:SETPOINT_SIZE * (j + 1)], cj, masses[j],
