@@ -1,6 +1,20 @@
 """Fly a solved plan directory on a Crazyflie swarm with Crazyswarm2 (crazyflie_py).
 
-    python scripts/fly_crazyswarm.py out/c1 [--height 1.0] [--dry-run]
+    python scripts/fly_crazyswarm.py out/c1 [--mode fullstate|poly] [--height 1.0] [--dry-run]
+
+Every drone is switched to the firmware's Lee controller (stabilizer.controller = 5, the one
+``cableplan simulate --setpoints fullstate|poly`` reproduces) with ``ctrlLee.mass`` set to the
+robot's mass from the plan's problem.yaml.
+
+--mode fullstate (recommended, see the README's "Fly it"): after take-off and goTo, streams
+robots/NAME.csv with cmdFullState at 100 Hz: position, velocity, the acceleration setpoint
+``ax_cmd, ay_cmd, az_cmd`` (the planned cable pull folded in: the firmware's m (a + g) is the
+planned thrust vector), yaw and body rates; ``--lead S`` sends each row S seconds early (to
+cancel a known radio latency).
+
+--mode poly: as below, with ``--compensate`` setting ``ctrlLee.mass`` to the planned start
+thrust / g (the robot plus its share of the cable's weight) and ``ctrlLee.Kpos_I{x,y,z}`` to
+``--ki`` (default 2).
 
 For every robot of the plan (its name must be a Crazyflie name of your crazyflies.yaml), the
 script uploads robots/NAME.poly.csv as trajectory 0 (uploadTrajectory(0, 0, traj)), takes all
@@ -14,12 +28,28 @@ Crazyflie begins its own copy of the plan at the same radio packet.
 from __future__ import annotations
 
 import argparse
+import bisect
 import csv
 import json
 import sys
 from pathlib import Path
 
 MAX_PIECES = 31
+LEE_CONTROLLER = 5     # ControllerTypeLee in the firmware's controller.h
+GRAVITY = 9.81         # the firmware's GRAVITY_MAGNITUDE
+
+
+def read_rows(path: Path) -> tuple[list[str], list[list[float]]]:
+    with path.open() as f:
+        rows = list(csv.reader(f))
+    return rows[0], [[float(v) for v in r] for r in rows[1:] if r]
+
+
+def robot_masses(d: Path) -> dict:
+    """{robot name: mass in kg} from the plan's problem.yaml (a plain YAML subset)."""
+    import yaml
+    data = yaml.safe_load((d / "problem.yaml").read_text())
+    return {r["name"]: float(r["mass"]) for r in data["robots"]}
 
 
 def read_poly(path: Path) -> list[list[float]]:
@@ -36,6 +66,12 @@ def main(argv=None) -> int:
     ap.add_argument("plan_dir")
     ap.add_argument("--height", type=float, default=None, help="take-off height (default: start z)")
     ap.add_argument("--dry-run", action="store_true")
+    ap.add_argument("--mode", choices=("fullstate", "poly"), default="fullstate",
+                    help="stream robots/NAME.csv (default) or upload NAME.poly.csv")
+    ap.add_argument("--lead", type=float, default=0.0, help="fullstate: send rows S early")
+    ap.add_argument("--compensate", action="store_true",
+                    help="poly: ctrlLee.mass = planned start thrust / g, Kpos_I = --ki")
+    ap.add_argument("--ki", type=float, default=2.0, help="poly --compensate: ctrlLee.Kpos_I")
     args = ap.parse_args(argv)
     d = Path(args.plan_dir)
     summary = json.loads((d / "summary.json").read_text())
@@ -52,12 +88,31 @@ def main(argv=None) -> int:
             raise SystemExit(f"{p}: {len(pieces)} pieces exceed the firmware's {MAX_PIECES}")
         robots[name] = (p, pieces)
     duration = summary["duration_s"]
+    masses = robot_masses(d)
+    streams = {}
+    for name in robots:
+        head, rows = read_rows(d / "robots" / f"{name}.csv")
+        if "ax_cmd" not in head:
+            raise SystemExit(f"robots/{name}.csv has no ax_cmd column: re-export it with "
+                             "'cableplan export DIR --format csv'")
+        streams[name] = (head, rows)
+    params = {}
+    for name, (head, rows) in streams.items():
+        az_cmd = rows[0][head.index("az_cmd")]
+        params[name] = {"stabilizer.controller": LEE_CONTROLLER, "ctrlLee.mass": masses[name]}
+        if args.mode == "poly" and args.compensate:
+            params[name]["ctrlLee.mass"] = masses[name] * (az_cmd + GRAVITY) / GRAVITY
+            for ax in "xyz":
+                params[name][f"ctrlLee.Kpos_I{ax}"] = args.ki
+        print(f"{name}: params {params[name]}")
     for name, (p, pieces) in robots.items():
         x0, y0, z0 = pieces[0][1], pieces[0][9], pieces[0][17]
         total = sum(r[0] for r in pieces)
         print(f"{name}: {len(pieces)} pieces, {total:.3f} s, start ({x0:.3f}, {y0:.3f}, {z0:.3f})")
     if args.dry_run:
-        print(f"dry run: would upload {len(robots)} trajectories and fly {duration:.2f} s")
+        what = (f"stream {len(streams)} robots/NAME.csv at 100 Hz" if args.mode == "fullstate"
+                else f"upload {len(robots)} trajectories")
+        print(f"dry run: would {what} and fly {duration:.2f} s")
         return 0
     try:
         from crazyflie_py import Crazyswarm
@@ -71,9 +126,12 @@ def main(argv=None) -> int:
     for name, (p, _) in robots.items():
         if name not in by_name:
             raise SystemExit(f"robot {name} of the plan is not in crazyflies.yaml")
-        traj = Trajectory()
-        traj.loadcsv(str(p))
-        by_name[name].uploadTrajectory(0, 0, traj)
+        for key, value in params[name].items():
+            by_name[name].setParam(key, value)
+        if args.mode == "poly":
+            traj = Trajectory()
+            traj.loadcsv(str(p))
+            by_name[name].uploadTrajectory(0, 0, traj)
     starts = {n: (pc[0][1], pc[0][9], pc[0][17]) for n, (_, pc) in robots.items()}
     h = args.height or max(z for _, _, z in starts.values())
     swarm.allcfs.takeoff(targetHeight=h, duration=2.5)
@@ -81,11 +139,35 @@ def main(argv=None) -> int:
     for name, pos in starts.items():
         by_name[name].goTo(list(pos), 0.0, 3.0)
     th.sleep(3.5)
-    swarm.allcfs.startTrajectory(0, timescale=1.0, relative=False)
-    th.sleep(duration + 1.0)
+    if args.mode == "poly":
+        swarm.allcfs.startTrajectory(0, timescale=1.0, relative=False)
+        th.sleep(duration + 1.0)
+    else:
+        stream_fullstate(streams, by_name, th, args.lead)
     swarm.allcfs.land(targetHeight=0.03, duration=3.0)
     th.sleep(3.5)
     return 0
+
+
+def stream_fullstate(streams: dict, by_name: dict, th, lead: float, rate: float = 100.0):
+    """cmdFullState every 1/rate s: each robot's latest row at (time since start + lead)."""
+    cols = {n: {c: k for k, c in enumerate(h)} for n, (h, _) in streams.items()}
+    times = {n: [r[0] for r in rows] for n, (_, rows) in streams.items()}
+    t_end = max(r[-1][0] for _, r in streams.values())
+    k = 0
+    while k / rate <= t_end + 1.0:
+        for name, (_, rows) in streams.items():
+            c = cols[name]
+            i = max(bisect.bisect_right(times[name], k / rate + lead + 1e-9) - 1, 0)
+            r = rows[i]
+            by_name[name].cmdFullState(
+                [r[c["x"]], r[c["y"]], r[c["z"]]], [r[c["vx"]], r[c["vy"]], r[c["vz"]]],
+                [r[c["ax_cmd"]], r[c["ay_cmd"]], r[c["az_cmd"]]], r[c["yaw"]],
+                [r[c["wx"]], r[c["wy"]], r[c["wz"]]])
+        th.sleepForRate(rate)
+        k += 1
+    for cf in by_name.values():
+        cf.notifySetpointsStop()
 
 
 if __name__ == "__main__":
