@@ -129,10 +129,11 @@ def test_solve_files_are_consistent(runs):
     assert prob["robots"] == c1_data()["robots"]
     text = (d / "robots" / "cf1.csv").read_text()
     header = text.splitlines()[0].split(",")
-    assert header == ("t,x,y,z,vx,vy,vz,ax,ay,az,jx,jy,jz,sx,sy,sz,yaw,yaw_rate,thrust,"
-                      "qw,qx,qy,qz,wx,wy,wz,tau_x,tau_y,tau_z").split(",")
+    assert header[:29] == ("t,x,y,z,vx,vy,vz,ax,ay,az,jx,jy,jz,sx,sy,sz,yaw,yaw_rate,thrust,"
+                           "qw,qx,qy,qz,wx,wy,wz,tau_x,tau_y,tau_z").split(",")
+    assert header[29:] == ["ax_cmd", "ay_cmd", "az_cmd"]  # beside the SPEC's
     A = np.loadtxt(d / "robots" / "cf1.csv", delimiter=",", skiprows=1)
-    assert A.shape == (601, 29)  # 6 s at the default 100 Hz, both ends included
+    assert A.shape == (601, 32)  # 6 s at the default 100 Hz, both ends included
     np.testing.assert_allclose(A[0, 1:4], [0.0, -0.2, 1.0], atol=1e-6)
     np.testing.assert_allclose(A[-1, 1:4], [1.5, -0.2, 1.0], atol=1e-6)
     C = np.loadtxt(d / "cable.csv", delimiter=",", skiprows=1)
@@ -161,7 +162,7 @@ def test_export_rewrites_without_resolving(runs, tmp_path):
     r = run(["export", d, "--format", "csv", "--rate", "50"], timeout=120)
     assert r.returncode == 0, r.stderr
     A = np.loadtxt(d / "robots" / "cf1.csv", delimiter=",", skiprows=1)
-    assert A.shape == (301, 29)
+    assert A.shape == (301, 32)
     np.testing.assert_allclose(np.diff(A[:, 0]), 0.02, atol=1e-9)
     B = np.loadtxt(runs["good_dir"] / "robots" / "cf1.csv", delimiter=",", skiprows=1)
     np.testing.assert_allclose(A, B[::2], rtol=1e-9, atol=1e-9)
