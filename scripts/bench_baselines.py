@@ -127,7 +127,7 @@ def write_md(out: Path, data: dict):
          f"{data['repeats']} (flatness) and {data['ms_repeats']} (multiple shooting) solves "
          "from the same initial point; builds apart.", "",
          "| problem | method | solve s (median) | iterations | build s | success | closed-loop "
-         "output RMS (mm) | speed-up of flatness (compiled / interpreted) |",
+         "output RMS (mm) | multiple shooting / flatness (compiled / interpreted) |",
          "|---|---|---|---|---|---|---|---|"]
     for name, r in data["problems"].items():
         ms = r["multiple_shooting"]
