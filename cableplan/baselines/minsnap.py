@@ -15,7 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..problem import rest_positions
-from .outputs import OutputReference
+from .outputs import OutputReference, blend_path
 
 __all__ = ["min_snap_coefficients", "min_snap_path", "MinSnapReference"]
 
@@ -39,24 +39,8 @@ def min_snap_coefficients() -> np.ndarray:
 
 def min_snap_path(start, goal, duration: float):
     """Path callable ``path(t, K) -> (K+1, N, 3)`` of the minimum-snap move, at rest outside."""
-    p0, p1 = np.asarray(start, float), np.asarray(goal, float)
-    T = float(duration)
-    poly = np.polynomial.Polynomial(min_snap_coefficients())
-
-    def path(t, K):
-        t = np.atleast_1d(np.asarray(t, float))
-        u = np.clip(t / T, 0.0, 1.0)
-        inside = (t > 0) & (t < T)
-        out = np.zeros((K + 1, t.size, 3))
-        q = poly
-        for k in range(K + 1):
-            s = q(u) * T ** (-k)
-            out[k] = (s * inside if k else s)[:, None] * (p1 - p0)[None]
-            q = q.deriv()
-        out[0] += p0
-        return out
-
-    return path
+    d = np.asarray(goal, float) - np.asarray(start, float)
+    return blend_path(start, d, duration, np.polynomial.Polynomial(min_snap_coefficients()))
 
 
 class MinSnapReference(OutputReference):

@@ -16,7 +16,7 @@ import numpy as np
 
 from ..plan import constant_yaw_derivs
 
-__all__ = ["circle_path", "quintic_path", "OutputReference", "StartAtRest"]
+__all__ = ["circle_path", "quintic_path", "blend_path", "OutputReference", "StartAtRest"]
 
 _PLANES = {"z": (0, 1), "x": (1, 2), "y": (2, 0)}
 
@@ -47,23 +47,22 @@ def circle_path(center, radius: float, frequency: float, phase: float = 0.0, axi
     return path
 
 
-def quintic_path(start, displacement, duration: float):
-    """Rest-to-rest quintic move p(t) = p0 + d (10 u^3 - 15 u^4 + 6 u^5), u = t / T.
+def blend_path(start, displacement, duration: float, blend):
+    """Rest-to-rest move p(t) = p0 + d s(t / T) for a polynomial blend s, s(0) = 0, s(1) = 1.
 
-    At rest at ``start`` (3,) m before t = 0 and at ``start + displacement`` after T s.  Its
-    third and fourth derivatives jump at both ends (the quintic's, as in the paper's case b).
+    At rest at ``start`` (3,) m before t = 0 and at ``start + displacement`` after T s.
+    ``blend`` is a :class:`numpy.polynomial.Polynomial` in u = t / T.
     """
     p0 = np.asarray(start, float)
     d = np.asarray(displacement, float)
     T = float(duration)
-    poly = np.polynomial.Polynomial([0, 0, 0, 10, -15, 6])
 
     def path(t, K):
         t = np.atleast_1d(np.asarray(t, float))
         u = np.clip(t / T, 0.0, 1.0)
         inside = (t > 0) & (t < T)
         out = np.zeros((K + 1, t.size, 3))
-        q = poly
+        q = blend
         for k in range(K + 1):
             s = q(u) * T ** (-k)
             if k:
@@ -74,6 +73,16 @@ def quintic_path(start, displacement, duration: float):
         return out
 
     return path
+
+
+def quintic_path(start, displacement, duration: float):
+    """Rest-to-rest quintic move p(t) = p0 + d (10 u^3 - 15 u^4 + 6 u^5), u = t / T.
+
+    At rest at ``start`` (3,) m before t = 0 and at ``start + displacement`` after T s.  Its
+    third and fourth derivatives jump at both ends (the quintic's, as in the paper's case b).
+    """
+    return blend_path(start, displacement, duration,
+                      np.polynomial.Polynomial([0, 0, 0, 10, -15, 6]))
 
 
 class OutputReference:
