@@ -1,4 +1,8 @@
-"""The ``cableplan`` command line (SPEC section 2).
+"""The ``cableplan`` command line (docs/cli.md documents every command and option).
+
+Each command group registers its own subcommands: ``check``, ``solve`` and ``export`` here,
+``simulate`` in :mod:`cableplan.sim.cli`, ``identify`` and ``synth-data`` in
+:mod:`cableplan.identify.cli`.  ``python -m cableplan`` runs the same :func:`main`.
 
 Exit codes: 0 success, 2 bad input (one line on stderr naming what is wrong), 3 valid problem
 without a feasible plan.  A user mistake never prints a traceback.
@@ -181,8 +185,10 @@ def cmd_export(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
     p = _Parser(prog="cableplan", description="Plan trajectories for quadrotors carrying "
                 "an elastic cable (flatness-based).")
+    p.add_argument("--version", action="version", version=f"cableplan {__version__}")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
     c = sub.add_parser("check", help="validate a problem; print class, flat outputs, "
                        "derivative order and the rest start/goal")
@@ -203,7 +209,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(func=cmd_export)
     from .sim.cli import register as register_simulate
     register_simulate(sub)
-    from .identify_cli import register as register_identify
+    from .identify.cli import register as register_identify
     register_identify(sub)
     return p
 

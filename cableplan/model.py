@@ -1,6 +1,6 @@
 """The physical system: an elastic lumped-mass cable, its optional ground anchor and the robots.
 
-Conventions (as in the paper, shared/seed, section *Model*): points are numbered 1..n; segment
+Conventions (as in the paper, section *Model*): points are numbered 1..n; segment
 ``s`` joins point ``s`` and ``s + 1``; for an anchored cable (class a) the anchor is point 0 and
 segment 0 joins it to point 1.  Internally arrays are 0-based: ``positions[i - 1]`` is point i,
 ``rest_lengths[s - 1]`` is segment s (``s >= 1``); the anchor's segment is stored apart.

@@ -1,4 +1,5 @@
-"""Problem files (SPEC section 1): loading, validation with key paths, and the Problem object.
+"""Problem files (docs/problem-format.md): loading, validation with key paths, and the Problem
+object.
 
 Every error names the key path (``robots[1].point``) and what was expected, before any solve.
 """

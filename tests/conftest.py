@@ -1,7 +1,7 @@
 """Shared topologies, analytic flat-output trajectories and independent physics checks.
 
-Everything here is written from the paper (shared/seed, sections *Model* and *Differential
-Flatness*) and SPEC/DESIGN, not from cableplan's internals:
+Everything here is written from the paper (sections *Model* and *Differential Flatness*) and
+the documented contract (docs/), not from cableplan's internals:
 
 * :func:`make_case` builds the reference topologies of the test-suite (a1, a2, b, b_mirror, c1,
   c3) with robot positions for a rest configuration;
@@ -12,7 +12,7 @@ Flatness*) and SPEC/DESIGN, not from cableplan's internals:
   used by the forward simulation;
 * :func:`propagate_orders` is an independent "solvability" oracle: it decides whether a set of
   output points determines every state algebraically (each equation of the chain used exactly
-  once) and propagates derivative orders along the chain (DESIGN, *Derivative order*).
+  once) and propagates derivative orders along the chain (the rule in :func:`propagate_orders`).
 """
 from __future__ import annotations
 
@@ -55,7 +55,7 @@ def chain(n, robots, anchor=None, mass=2e-3, rest=0.15, stiff=10.0, damp=0.003, 
 @dataclass
 class Case:
     """A reference topology: the system, robot positions of a rest configuration, and the
-    default flat outputs / derivative order that SPEC, DESIGN and the paper's Results give."""
+    default flat outputs / derivative order that the paper's Results (and docs/problem-format.md) give."""
 
     name: str
     system: CableSystem
@@ -85,7 +85,7 @@ def make_case(name: str) -> Case:
     if name == "a1":  # anchored, n = 3, one robot on 3 (paper's a1)
         s = chain(3, {3: 0.032}, anchor=anchor, seed=1)
         return Case(name, s, {"r3": (0.30, 0.10, 0.40)}, "a", (1,), 8)
-    if name == "a2":  # anchored, n = 7, robots on 4 and 7 (DESIGN: outputs p1, p5, order 12)
+    if name == "a2":  # anchored, n = 7, robots on 4 and 7 (outputs p1, p5, order 12)
         s = chain(7, {4: 0.032, 7: 0.030}, anchor=anchor, seed=2)
         return Case(name, s, {"r4": (0.40, 0.0, 0.50), "r7": (0.85, 0.10, 0.75)}, "a",
                     (1, 5), 12)
@@ -275,7 +275,7 @@ def propagate_orders(system, outputs):
     Known from the start: the output points (order 0), the anchor (a constant), F_0 = 0 without
     an anchor and F_n = 0.  The set is flat exactly when repeated *explicit* solving (an
     equation with one unknown left) determines everything and uses every equation once; orders
-    follow DESIGN: a point equation adds 2 to its position's order, a spring carries the larger
+    follow the chain: a point equation adds 2 to its position's order, a spring carries the larger
     order of its ends, thrust = 2 more than position (and than the forces), torque = thrust + 2.
 
     Returns None when not flat, else dict(position, tension, thrust, torque, points={q: o}).

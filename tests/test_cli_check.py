@@ -1,4 +1,4 @@
-"""``cableplan check`` (SPEC section 2): JSON keys, exit codes, one-line errors."""
+"""``cableplan check`` (docs/cli.md): JSON keys, exit codes, one-line errors."""
 from __future__ import annotations
 
 import copy

@@ -1,8 +1,8 @@
-"""``cableplan solve`` and ``cableplan export`` (SPEC sections 2 and 3) in fresh interpreters.
+"""``cableplan solve`` and ``cableplan export`` (docs/cli.md) in fresh interpreters.
 
 The good run (c1_rest_to_rest) is solved once per module; the failing runs are started together
 so they overlap.  Checked: exit codes 0 / 2 / 3, one stderr line without a traceback for user
-errors, the files of SPEC section 3, ``export`` rewriting without re-solving, and that a failed
+errors, the files of the plan directory, ``export`` rewriting without re-solving, and that a failed
 run leaves an earlier good directory byte-identical.
 """
 from __future__ import annotations

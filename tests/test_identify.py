@@ -340,18 +340,8 @@ def test_identify_rejects_bad_options():
 # command line
 # --------------------------------------------------------------------------------------------
 def run_cli(argv):
-    """``cableplan ARGV`` as the user runs it; before cli.py registers the identification
-    commands, the same parser and error handling with them registered."""
-    code = (
-        "import sys\n"
-        "from cableplan import cli\n"
-        "p = cli.build_parser()\n"
-        "sub = [a for a in p._actions if a.__class__.__name__ == '_SubParsersAction'][0]\n"
-        "if 'identify' not in sub.choices:\n"
-        "    from cableplan.identify_cli import register\n"
-        "    register(sub)\n"
-        "    cli.build_parser = lambda: p\n"
-        "sys.exit(cli.main(sys.argv[1:]))\n")
+    """``cableplan ARGV`` as the user runs it, in a fresh interpreter."""
+    code = "import sys\nfrom cableplan import cli\nsys.exit(cli.main(sys.argv[1:]))\n"
     return subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True,
                           cwd=ROOT, timeout=600)
 

@@ -187,7 +187,7 @@ def test_c1_solves_and_its_own_check_is_clean(c1):
     for fam in FAMILIES + ("body_rate",):
         assert chk[fam] == 0.0, (fam, chk)
     assert chk["finite"]
-    # the check grid is at least 10x denser than collocation (SPEC section 3)
+    # the check grid is at least 10x denser than collocation (docs/cli.md, summary.json)
     assert chk["grid_points"] >= 10 * planner.N
 
 

@@ -1,4 +1,4 @@
-"""Problem files (SPEC section 1): loading and validation that names the key path."""
+"""Problem files (docs/problem-format.md): loading and validation that names the key path."""
 from __future__ import annotations
 
 import copy

@@ -1,1 +1,1 @@
-"""Writers of the files of SPEC section 3 (dense CSV, Crazyswarm poly, NPZ, summary)."""
+"""Writers of the plan directory's files (docs/cli.md: dense CSV, Crazyswarm poly, NPZ, summary)."""

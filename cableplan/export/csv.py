@@ -1,4 +1,4 @@
-"""Dense full-state references (SPEC section 3): robots/NAME.csv and cable.csv, and the NPZ."""
+"""Dense full-state references (docs/cli.md): robots/NAME.csv and cable.csv, and the NPZ."""
 from __future__ import annotations
 
 import io
@@ -50,7 +50,7 @@ def cable_table(S: dict, system) -> tuple[list[str], np.ndarray]:
 
 
 def table_text(columns, data: np.ndarray, fmt: str = "%.10g", position_cols=()) -> str:
-    """CSV text; positions with 9 decimals (SPEC: at least 6).  Refuses NaN/inf."""
+    """CSV text; positions with 9 decimals (users differentiate them).  Refuses NaN/inf."""
     if not np.all(np.isfinite(data)):
         bad = [columns[j] for j in np.where(~np.all(np.isfinite(data), axis=0))[0]]
         raise ValueError(f"non-finite values in columns {bad[:5]}: refusing to export")

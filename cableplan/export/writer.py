@@ -1,4 +1,4 @@
-"""Everything ``cableplan solve`` / ``export`` writes into a plan directory (SPEC section 3).
+"""Everything ``cableplan solve`` / ``export`` writes into a plan directory (docs/cli.md).
 
 All contents are rendered in memory first and only then written, each file atomically, so a
 failure never leaves a half-written or damaged directory.

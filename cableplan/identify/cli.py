@@ -1,6 +1,7 @@
 """Command line of the identification: ``cableplan identify`` and ``cableplan synth-data``.
 
-``register(subparsers)`` adds both subcommands to the ``cableplan`` parser (cableplan/cli.py).
+``register(subparsers)`` adds both subcommands to the ``cableplan`` parser (cableplan/cli.py),
+as :mod:`cableplan.sim.cli` adds ``simulate``; docs/cli.md documents every option.
 Bad input raises :class:`cableplan.errors.ProblemError` (exit 2, one line on stderr); an
 identification that does not converge writes ``RESULT.failed.yaml`` instead of ``RESULT.yaml``
 (an earlier good result is kept) and exits 3.
@@ -13,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ProblemError
+from ..errors import ProblemError
 
 __all__ = ["register", "cmd_identify", "cmd_synth_data"]
 
@@ -55,8 +56,8 @@ def _lambdas(value: str):
 
 
 def cmd_identify(args) -> int:
-    from .identify import (identify, load_cable_config, plot_result, read_data, result_dict,
-                           write_result)
+    from . import (identify, load_cable_config, plot_result, read_data, result_dict,
+                   write_result)
 
     cfg = load_cable_config(args.config, require_all=False)
     if cfg.n < 3:
@@ -109,7 +110,7 @@ def cmd_identify(args) -> int:
 
 
 def cmd_synth_data(args) -> int:
-    from .identify import load_cable_config, synthesize, write_data
+    from . import load_cable_config, synthesize, write_data
 
     cfg = load_cable_config(args.config, require_all=True)
     if cfg.anchor is not None:
@@ -142,7 +143,7 @@ def cmd_synth_data(args) -> int:
 
 def register(subparsers) -> None:
     """Add ``identify`` and ``synth-data`` to the ``cableplan`` subparsers."""
-    from .identify import DEFAULTS as D
+    from .defaults import DEFAULTS as D
 
     p = subparsers.add_parser(
         "identify", help="estimate stiffness and damping from recorded point positions",
