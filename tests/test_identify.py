@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
 from cableplan import identify as I
@@ -42,6 +44,19 @@ def rel_err(est, true):
 # --------------------------------------------------------------------------------------------
 # the model
 # --------------------------------------------------------------------------------------------
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), t=st.floats(0.0, 12.0), ramp=st.sampled_from([0.0, 2.0]))
+def test_end_motion_velocity_is_its_time_derivative(seed, t, ramp):
+    """EndMotion.velocity (the synthetic record's end velocities) against a central difference
+    of the motion itself (the ramp is C2 at both of its ends, so the difference is accurate)."""
+    m = I.hand_motion(np.random.default_rng(seed), [0.0, 0.1, 1.0], 0.1, ramp_time=ramp)
+    h = 1e-5
+    fd = (m(t + h) - m(t - h)) / (2 * h)
+    np.testing.assert_allclose(m.velocity(t), fd, rtol=0, atol=1e-7)
+    T = np.linspace(0, 5, 7)
+    assert m.velocity(T).shape == (7, 3)
+
+
 def test_synthetic_rhs_is_the_model_of_cableplan_model():
     rng = np.random.default_rng(3)
     e1 = I.hand_motion(rng, [0, -0.3, 1.0])
