@@ -158,6 +158,22 @@ def test_every_documented_option_exists():
         assert set(rows) <= known, (name, set(rows) - known)
 
 
+
+def test_every_summary_json_key_is_documented():
+    """The keys summary_dict writes (whatever the plan: they do not depend on its numbers)."""
+    from types import SimpleNamespace
+
+    from cableplan.export.writer import summary_dict
+    plan = SimpleNamespace(info={}, duration=1.0,
+                           flatmap=SimpleNamespace(outputs=(3, 4), order=8),
+                           system=SimpleNamespace(robots=[], system_class="c"))
+    keys = set(summary_dict(plan, exports={"rate_hz": 100.0})) | {"wall_time_s"}
+    sec = re.search(r"^### `summary.json`\n(.*?)(?=^#)", CLI_DOC.read_text(), re.S | re.M)
+    assert sec
+    missing = sorted(k for k in keys if f"| `{k}` |" not in sec.group(1))
+    assert not missing, f"summary.json keys not in docs/cli.md: {missing}"
+
+
 # -- --version, python -m cableplan ----------------------------------------------------------
 def test_version_comes_from_the_package_metadata():
     import cableplan
