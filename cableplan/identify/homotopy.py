@@ -87,8 +87,8 @@ def identify(data: IdentificationData, masses, rest_lengths=None, *, gravity: fl
     damping : 'common' (one c for every point, as in the paper) or 'per_point' (one per inner
         point; the end points' damping does not act on the inner points).
     hessian : 'exact' (forward differences of the exact adjoint gradient, evaluated in
-        parallel), 'gauss-newton' (J^T J, J by forward differences of the residuals),
-        'limited-memory' (IPOPT's L-BFGS) or 'ad' (CasADi's forward-over-reverse Hessian; uses
+        parallel), 'mixed' (exact in theta, Gauss-Newton J^T J in the windows' initial
+        states, J by forward differences of the residuals), 'limited-memory' (IPOPT's L-BFGS) or 'ad' (CasADi's forward-over-reverse Hessian; uses
         the uncompiled model).
     input_cutoff : Hz of the zero-phase low-pass filter (Butterworth, order 4, forward-backward)
         of the end positions; 'auto' picks twice the highest frequency whose power stands 20 dB
