@@ -14,6 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.integrate import solve_ivp
 
 from cableplan import identify as I
@@ -42,6 +44,19 @@ def rel_err(est, true):
 # --------------------------------------------------------------------------------------------
 # the model
 # --------------------------------------------------------------------------------------------
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 10_000), t=st.floats(0.0, 12.0), ramp=st.sampled_from([0.0, 2.0]))
+def test_end_motion_velocity_is_its_time_derivative(seed, t, ramp):
+    """EndMotion.velocity (the synthetic record's end velocities) against a central difference
+    of the motion itself (the ramp is C2 at both of its ends, so the difference is accurate)."""
+    m = I.hand_motion(np.random.default_rng(seed), [0.0, 0.1, 1.0], 0.1, ramp_time=ramp)
+    h = 1e-5
+    fd = (m(t + h) - m(t - h)) / (2 * h)
+    np.testing.assert_allclose(m.velocity(t), fd, rtol=0, atol=1e-7)
+    T = np.linspace(0, 5, 7)
+    assert m.velocity(T).shape == (7, 3)
+
+
 def test_synthetic_rhs_is_the_model_of_cableplan_model():
     rng = np.random.default_rng(3)
     e1 = I.hand_motion(rng, [0, -0.3, 1.0])
@@ -340,18 +355,8 @@ def test_identify_rejects_bad_options():
 # command line
 # --------------------------------------------------------------------------------------------
 def run_cli(argv):
-    """``cableplan ARGV`` as the user runs it; before cli.py registers the identification
-    commands, the same parser and error handling with them registered."""
-    code = (
-        "import sys\n"
-        "from cableplan import cli\n"
-        "p = cli.build_parser()\n"
-        "sub = [a for a in p._actions if a.__class__.__name__ == '_SubParsersAction'][0]\n"
-        "if 'identify' not in sub.choices:\n"
-        "    from cableplan.identify_cli import register\n"
-        "    register(sub)\n"
-        "    cli.build_parser = lambda: p\n"
-        "sys.exit(cli.main(sys.argv[1:]))\n")
+    """``cableplan ARGV`` as the user runs it, in a fresh interpreter."""
+    code = "import sys\nfrom cableplan import cli\nsys.exit(cli.main(sys.argv[1:]))\n"
     return subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True,
                           cwd=ROOT, timeout=600)
 
