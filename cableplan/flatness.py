@@ -55,8 +55,9 @@ class Scheme:
 class _Walk:
     """One pass of the flatness construction over jets (numpy or CasADi coefficients)."""
 
-    def __init__(self, system: CableSystem, get_point, gvec, anchor_value):
+    def __init__(self, system: CableSystem, get_point, gvec, anchor_value, offsets=None):
         self.s = system
+        self.offsets = offsets or {}  # {q: Jet} added to the point computed from q's equation
         self.get_point = get_point
         self.gvec = gvec  # (3,1)-shaped gravity vector [0, 0, g] matching the coefficients
         self.anchor_value = anchor_value
@@ -113,6 +114,8 @@ class _Walk:
                     f = f + self.F[q - 1]
                 self.F[q] = f
                 self.P[q + 1] = self.P[q] + f / self._k(q) + unit(f) * self._l(q)
+                if q in self.offsets:
+                    self.P[q + 1] = self.P[q + 1] + self.offsets[q]
             q += 1
 
     def backward(self, q: int):
@@ -138,6 +141,8 @@ class _Walk:
                     f = -f
                 self.F[q - 1] = f
                 self.P[q - 1] = self.P[q] - f / self._k(q - 1) - unit(f) * self._l(q - 1)
+                if q in self.offsets:
+                    self.P[q - 1] = self.P[q - 1] + self.offsets[q]
             q -= 1
 
     def run(self, scheme: Scheme):
@@ -335,7 +340,7 @@ class FlatMap:
         return self.system.system_class
 
     # -- the map on jets --------------------------------------------------------------------
-    def jets(self, points: dict, yaws: dict, system=None) -> dict:
+    def jets(self, points: dict, yaws: dict, system=None, offsets=None) -> dict:
         """Apply the map to jets.
 
         Parameters
@@ -349,6 +354,10 @@ class FlatMap:
 
         ``system``: a :class:`ParametricSystem` of this map's system, to keep the cable's and
         robots' numbers symbolic (CasADi coefficients only).
+
+        ``offsets``: {point q: vector Jet} added to the point the walk computes from q's
+        equation of motion (the next point of the propagation; used by the simulator's
+        literal output feedback of the paper).  Default none: the exact map.
         """
         sym = any(isinstance(j.c[0], (ca.SX, ca.MX)) for j in points.values())
         system = system or self.system
@@ -368,7 +377,7 @@ class FlatMap:
         def get_point(q):
             return points[q]
 
-        w = _Walk(system, get_point, gvec, anchor).run(self.scheme)
+        w = _Walk(system, get_point, gvec, anchor, offsets).run(self.scheme)
         tension = {}
         for s, f in w.F.items():
             # tension magnitude |F| (the walk stays on the stretched branch) - signed via

@@ -94,7 +94,7 @@ def test_integrator_against_solve_ivp_and_order():
     c = get_case("c1")
     s, rest = c.system, c.rest
     V, R, W = _excited_state(s, rest, seed=2)
-    D = Dynamics(s, motor_tau=0.02)
+    D = Dynamics(s, motor_tau=0.02, slack=False)  # smooth law: the excitation slackens seg. 3
     L = D.layout
     x0 = L.pack(rest, V, R, W, np.tile([0.35, 0, 0, 0], (2, 1)))
     rng = np.random.default_rng(7)
@@ -140,3 +140,44 @@ def test_rotation_stays_on_so3_and_conserves_momentum():
         assert np.abs(E - E[0]).max() / E[0] < 1e-9
     # the cable at rest with no forces stays put
     assert np.abs(st["P"] - P).max() < 1e-12
+
+
+def _slack_hand_forces(system, P, V):
+    """hand_forces with segments shorter than their rest length carrying no force."""
+    f = hand_forces(system, P, V)
+    for s in range(1, system.n):
+        d = P[s] - P[s - 1]
+        L = np.linalg.norm(d)
+        if L < system.rest_lengths[s - 1]:  # remove the push hand_forces added
+            Fs = system.stiffness[s - 1] * (d - system.rest_lengths[s - 1] * d / L)
+            f[s - 1] -= Fs
+            f[s] += Fs
+    return f
+
+
+def test_true_cable_cannot_push():
+    """Compressed segments carry no force on the simulator's (true) side; stretched ones the
+    spring law; slack=False keeps the model's push (eq. 1 both ways)."""
+    c = get_case("c1")
+    s = c.system
+    P = c.rest.copy()
+    P[3] = P[2] + 0.8 * (P[3] - P[2])   # segment 3 at 80 % of its rest length: slack
+    P[4] = P[3] + 1.02 * s.rest_lengths[3] * np.array([0.0, 1.0, 0.0])  # segment 4 stretched
+    assert np.linalg.norm(P[3] - P[2]) < s.rest_lengths[2]
+    V = np.zeros_like(P)
+    R = np.stack([np.eye(3)] * 2)
+    u = np.array([0.3, 0, 0, 0, 0.3, 0, 0, 0])
+    mbar = np.array(s.masses, float)
+    for r in s.robots:
+        mbar[r.point - 1] += r.mass
+    for slack, hand in ((True, _slack_hand_forces), (False, hand_forces)):
+        D = Dynamics(s, slack=slack)
+        x = D.layout.pack(P, V, R, np.zeros((2, 3)))
+        acc = D.rhs(x, u)[D.layout.V].reshape(-1, 3)
+        f = hand(s, P, V)
+        for j, r in enumerate(s.robots):
+            f[r.point - 1] += u[4 * j] * R[j][:, 2]
+        np.testing.assert_allclose(acc, f / mbar[:, None], rtol=1e-12, atol=1e-12)
+    # the slack segment really changed the answer (the push is ~0.55 N on points 3 and 4)
+    a_slack = Dynamics(s).rhs(x, u)[Dynamics(s).layout.V].reshape(-1, 3)
+    assert np.abs(a_slack[2] - acc[2]).max() > 100.0

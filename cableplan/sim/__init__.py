@@ -7,7 +7,7 @@ from .control import Gains
 from .dynamics import Dynamics
 from .output import write_sim
 from .reference import AnalyticReference
-from .simulate import InitialError, Limits, Noise, SimResult, Wind, simulate
+from .simulate import Feedback, InitialError, Limits, Noise, SimResult, Wind, simulate
 
 __all__ = ["simulate", "write_sim", "SimResult", "Wind", "Noise", "InitialError", "Limits",
-           "Gains", "Dynamics", "AnalyticReference"]
+           "Feedback", "Gains", "Dynamics", "AnalyticReference"]

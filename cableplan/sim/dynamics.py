@@ -166,14 +166,49 @@ class Dynamics:
     force on every point in N (point-major).
     """
 
-    def __init__(self, system: CableSystem, motor_tau: float | None = None):
+    def __init__(self, system: CableSystem, motor_tau: float | None = None,
+                 slack: bool = True):
         self.system = system
         self.motor_tau = None if motor_tau is None else float(motor_tau)
         if self.motor_tau is not None and not self.motor_tau > 0:
             raise ValueError("motor_tau must be > 0 s (or None)")
+        self.slack = bool(slack)
         self.layout = Layout(system.n, len(system.robots), self.motor_tau is not None)
         self.mbar = np.array([system.point_mass_total(i + 1) for i in range(system.n)])
+        self.n_theta = self.cable_values().size
         self._rhs = self._step = None  # numeric functions, built on first use
+
+    # -- the cable's numbers as a parameter vector ----------------------------------------
+    def cable_values(self, system: CableSystem | None = None) -> np.ndarray:
+        """(n_theta,) the cable's numbers of ``system`` (default: this one's) in the order of
+        the ``theta`` argument of :meth:`step_sym`: masses (n, kg), damping (n, N s/m),
+        stiffness (n-1, N/m), rest lengths (n-1, m), then for an anchored cable the anchor
+        segment's stiffness (N/m) and rest length (m).  ``system`` must have this one's
+        points, anchor position and robots (only the cable's numbers may differ)."""
+        s = self.system if system is None else system
+        parts = [s.masses, s.damping, s.stiffness, s.rest_lengths]
+        if self.system.anchor is not None:
+            parts.append([s.anchor.stiffness, s.anchor.rest_length])
+        out = np.concatenate([np.asarray(v, float).ravel() for v in parts])
+        if system is not None and out.size != self.n_theta:
+            raise ValueError(f"cable_values: expected a cable of {self.system.n} points "
+                             f"{'with' if self.system.anchor else 'without'} an anchor")
+        return out
+
+    def _cable(self, theta):
+        """(masses, damping, stiffness, rest, anchor (k, l) or None, mbar) as lists of
+        numbers (``theta`` None: this system's) or of CasADi scalars of ``theta``."""
+        s, n = self.system, self.system.n
+        v = self.cable_values() if theta is None else theta
+        m = [v[i] for i in range(n)]
+        c = [v[n + i] for i in range(n)]
+        k = [v[2 * n + i] for i in range(n - 1)]
+        rest = [v[3 * n - 1 + i] for i in range(n - 1)]
+        anc = (v[4 * n - 2], v[4 * n - 1]) if s.anchor is not None else None
+        mbar = list(m)
+        for r in s.robots:
+            mbar[r.point - 1] = mbar[r.point - 1] + r.mass
+        return m, c, k, rest, anc, mbar
 
     def _build(self):
         nx, nu = self.layout.size, 4 * len(self.system.robots)
@@ -243,36 +278,44 @@ class Dynamics:
             out.append((m[0], m[1:4]))
         return out
 
-    def accelerations_sym(self, P, V, Rs, thrusts, w):
-        """Point accelerations (list of 3-vectors) for positions/velocities/attitudes."""
+    def _spring(self, d, k, rest):
+        """Force of a segment d = p_{i+1} - p_i on point i (eq. 1); slack (no force) when
+        shorter than its rest length if ``self.slack``: a real cable cannot push."""
+        L = ca.sqrt(ca.dot(d, d))
+        stretch = 1.0 - rest / L
+        if self.slack:
+            stretch = ca.fmax(stretch, 0.0)
+        return k * stretch * d
+
+    def accelerations_sym(self, P, V, Rs, thrusts, w, theta=None):
+        """Point accelerations (list of 3-vectors) for positions/velocities/attitudes;
+        ``theta``: the cable's numbers (:meth:`cable_values` layout) or None (this one's)."""
         s = self.system
         n = s.n
         g = s.gravity
+        _, c, k, rest, anc, mbar = self._cable(theta)
         F = [ca.SX.zeros(3, 1) for _ in range(n)]
         for i in range(n - 1):
-            d = P[i + 1] - P[i]
-            L = ca.sqrt(ca.dot(d, d))
-            f = s.stiffness[i] * (1.0 - s.rest_lengths[i] / L) * d  # on point i (eq. 1)
+            f = self._spring(P[i + 1] - P[i], k[i], rest[i])  # on point i (eq. 1)
             F[i] = F[i] + f
             F[i + 1] = F[i + 1] - f
         if s.anchor is not None:
             d0 = P[0] - ca.DM(list(s.anchor.position))
-            L0 = ca.sqrt(ca.dot(d0, d0))
-            F[0] = F[0] - s.anchor.stiffness * (1.0 - s.anchor.rest_length / L0) * d0
+            F[0] = F[0] - self._spring(d0, anc[0], anc[1])
         for j, r in enumerate(s.robots):
             F[r.point - 1] = F[r.point - 1] + thrusts[j] * Rs[j][:, 2]
         acc = []
         for i in range(n):
-            fi = F[i] - s.damping[i] * V[i] + w[3 * i:3 * i + 3]
-            acc.append(fi / self.mbar[i] - ca.DM([0.0, 0.0, g]))
+            fi = F[i] - c[i] * V[i] + w[3 * i:3 * i + 3]
+            acc.append(fi / mbar[i] - ca.DM([0.0, 0.0, g]))
         return acc
 
-    def _vector_field(self, x, u, w, Rs):
+    def _vector_field(self, x, u, w, Rs, theta=None):
         """Derivatives of the vector-space part (P, V, W, motor) given the attitudes."""
         s = self.system
         P, V = self._points(x)
         act = self.applied(x, u)
-        acc = self.accelerations_sym(P, V, Rs, [a[0] for a in act], w)
+        acc = self.accelerations_sym(P, V, Rs, [a[0] for a in act], w, theta)
         dW, dM = [], []
         for j, r in enumerate(s.robots):
             J = np.asarray(r.inertia, float)
@@ -287,10 +330,10 @@ class Dynamics:
     def _rots(self, x):
         return [ca.reshape(x[self.layout.R(j)], 3, 3) for j in range(len(self.system.robots))]
 
-    def rhs_sym(self, x, u, w):
-        """Embedded-form derivative of the state (CasADi)."""
+    def rhs_sym(self, x, u, w, theta=None):
+        """Embedded-form derivative of the state (CasADi); ``theta`` as in :meth:`step_sym`."""
         Rs = self._rots(x)
-        dP, dV, dW, dM = self._vector_field(x, u, w, Rs)
+        dP, dV, dW, dM = self._vector_field(x, u, w, Rs, theta)
         parts = [dP, dV]
         for j in range(len(self.system.robots)):
             Rd = Rs[j] @ hat(x[self.layout.W(j)])
@@ -298,8 +341,12 @@ class Dynamics:
         parts += dM
         return ca.vertcat(*parts)
 
-    def step_sym(self, x, u, w, h):
-        """One RKMK4 step of length h with inputs held (CasADi)."""
+    def step_sym(self, x, u, w, h, theta=None):
+        """One RKMK4 step of length h with inputs held (CasADi).
+
+        ``theta``: the cable's numbers as a CasADi vector (:meth:`cable_values` layout), so
+        one compiled step serves every cable of this topology; None: this system's numbers.
+        """
         L = self.layout
         nR = len(self.system.robots)
         R0 = self._rots(x)
@@ -325,7 +372,7 @@ class Dynamics:
         def stage(y, thetas):
             z = with_lin(y)
             Rs = [R0[j] @ expm_so3(thetas[j]) for j in range(nR)]
-            dP, dV, dW, dM = self._vector_field(z, u, w, Rs)
+            dP, dV, dW, dM = self._vector_field(z, u, w, Rs, theta)
             dy = ca.vertcat(dP, dV, *dW, *dM)
             K = []
             for j in range(nR):

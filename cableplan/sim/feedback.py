@@ -1,12 +1,40 @@
 """Cable-output feedback (paper, *Cable Manipulation Control*): the compiled feedback period.
 
-``feedback='integral'``: every 1/``feedback_rate`` s the measured flat outputs y_m are compared
-with the plan, ``e = y_d - y_m``, the output references are corrected to ``y_d + K_I int e dt``
-(first derivative corrected by ``K_I e``; higher ones unchanged) and pushed through the planning
-model's exact flatness map (:func:`map_function`) to get new robot references; between two
-updates the robots follow the nominal reference plus the correction's effect, extrapolated
-linearly in position.  :func:`feedback_block_function` is one such period followed by its C
-control steps, :class:`FeedbackChunks` drives chunks of B periods for
+Every 1/``rate`` s (100 Hz) the measured flat outputs y_m are compared with the plan,
+``e = y_d - y_m``, a correction ``c`` of the output references is integrated, and the corrected
+references go through the planning model's exact flatness map (jets: the correction is a
+piecewise-linear function of time, so its jet is ``(c, dc/dt, 0, ...)``; no finite
+differences) to give new robot references (position, velocity, thrust vector, body rate,
+angular acceleration).  Between two updates the robots follow the nominal reference plus the
+correction's effect, extrapolated linearly in position.  Modes (:class:`~.options.Feedback`):
+
+``integral`` (default, well-posed)
+    * *realizable directions*: ``dc/dt = K_I W e`` with ``W = (I + (A / a^2)^2)^-1``,
+      ``A = (n_out / n_R) J^T J`` and ``J`` the Jacobian (CasADi AD) of the robots' positions
+      with respect to the output positions at the nominal reference.  A direction of the
+      outputs that needs robot motion ``s`` per unit (``s^2`` an eigenvalue of A; a common
+      translation has s = 1) is integrated with weight ``1 / (1 + (s / a)^4)``: the common
+      translation and the spacing's direction (s ~ 1-3) fully, the spacing's *length* (c1:
+      s ~ 100, a tension the chain can only change by moving the robots a metre per
+      centimetre, or not at all when the true cable is longer) not at all; ``a`` is
+      ``amplification`` (4).
+    * *rate limit* ``|dc_q/dt| <= rate_limit`` and *bound* ``|c_q| <= max_correction`` for
+      every output q (the whole vector is scaled, its direction kept).
+    * *guard*: the candidate's corrected reference is evaluated by the exact map and its
+      margins (:mod:`.guard`: planning-model tensions >= tension_min, thrust and tilt within
+      the robots' limits, robot separation >= the minimum) must be >= min(0, the plan's own
+      margins).  Otherwise the previous correction times ``shrink`` is tried (held, rate 0),
+      else the nominal reference (no correction).  The accepted correction is the integrator's
+      state (anti-windup: it never integrates past what the guard accepts).
+``integral-literal`` (the paper's equation)
+    ``p_{i+2}^d = p_{i+1}^d + F_{i+1}^d / k_{i+1} - l_{i+1} F_{i+1}^d / |F_{i+1}^d| +
+    K_I int e_{i+1}``: the integral of each output's error is added to the point the map
+    computes next from that output's equation (``FlatMap.jets(offsets=...)``), unguarded.
+``integral-outputs``
+    each output's reference corrected by ``K_I int e`` on its own, unguarded.
+
+:func:`feedback_block_function` is one period followed by its C control steps,
+:class:`FeedbackChunks` drives compiled chunks of B periods for
 :func:`cableplan.sim.loop.run_loop`.
 """
 from __future__ import annotations
@@ -16,11 +44,16 @@ import math
 import casadi as ca
 import numpy as np
 
+from ..jets import Jet
 from .control import REF_SIZE
+from .guard import GuardLimits, margins_jets, margins_sampled
 from .loop import NOISE_SIZE
 
-__all__ = ["map_function", "taylor_matrix", "feedback_block_function", "FeedbackChunks"]
+__all__ = ["map_function", "taylor_matrix", "corrected_map_function", "realizable_function",
+           "feedback_block_function", "feedback_chunk_function", "FeedbackChunks", "STATUS"]
 
+#: guard status per feedback period: candidate accepted, shrunk previous correction, nominal
+STATUS = ("accepted", "shrunk", "nominal")
 _MAP_CACHE: dict = {}
 
 
@@ -36,16 +69,19 @@ def map_function(flatmap) -> ca.Function:
         return hit[1]
     y = ca.SX.sym("y", flatmap.symbolic_inputs())
     pts, yaws = flatmap.unpack(y)
-    J = flatmap.jets(pts, yaws)
+    f = ca.Function("flatmap_instant", [y], [_robot_values(flatmap, flatmap.jets(pts, yaws))])
+    _MAP_CACHE[key] = (flatmap, f)
+    return f
+
+
+def _robot_values(flatmap, J):
     outs = []
     for r in flatmap.system.robots:
         Rj = J["robots"][r.name]
         Pj = J["P"][r.point]
         outs += [Pj.c[0], Pj.c[1], Rj["thrust_vector"].c[0], Rj["omega"].c[0],
                  Rj["alpha"].c[0]]
-    f = ca.Function("flatmap_instant", [y], [ca.vertcat(*outs)])
-    _MAP_CACHE[key] = (flatmap, f)
-    return f
+    return ca.vertcat(*outs)
 
 
 def taylor_matrix(flatmap, point_derivs: dict, yaw_derivs: dict) -> np.ndarray:
@@ -63,43 +99,115 @@ def taylor_matrix(flatmap, point_derivs: dict, yaw_derivs: dict) -> np.ndarray:
     return np.concatenate(parts, axis=0)
 
 
-def feedback_block_function(step: ca.Function, flatmap, C: int, dt: float,
-                            ki: np.ndarray) -> ca.Function:
-    """One output-feedback period: measure, integrate, correct, map, then C control steps.
+def corrected_map_function(flatmap, limits: GuardLimits, literal: bool) -> ca.Function:
+    """(y, c, r) -> (robot values, margins): the map at nominal coefficients ``y`` with the
+    correction ``c`` (3 n_out, m) changing at rate ``r`` (m/s), added to the outputs or, with
+    ``literal``, to the point computed next from each output (the paper's equation)."""
+    K = flatmap.order
+    n_out = len(flatmap.outputs)
+    y = ca.SX.sym("y", flatmap.symbolic_inputs())
+    c = ca.SX.sym("c", 3 * n_out)
+    r = ca.SX.sym("r", 3 * n_out)
+    zero = ca.SX.zeros(3, 1)
+    if literal:
+        pts, yaws = flatmap.unpack(y)
+        offsets = {q: Jet([c[3 * a:3 * a + 3], r[3 * a:3 * a + 3]] + [zero] * (K - 1))
+                   for a, q in enumerate(flatmap.outputs)}
+        J = flatmap.jets(pts, yaws, offsets=offsets)
+    else:
+        stride = 3 * (K + 1)
+        pieces = []
+        for a in range(n_out):
+            pieces += [c[3 * a:3 * a + 3], r[3 * a:3 * a + 3], ca.SX.zeros(3 * (K - 1), 1)]
+        pieces.append(ca.SX.zeros(y.numel() - stride * n_out, 1))
+        pts, yaws = flatmap.unpack(y + ca.vertcat(*pieces))
+        J = flatmap.jets(pts, yaws)
+    return ca.Function("corrected_map", [y, c, r],
+                       [_robot_values(flatmap, J), margins_jets(J, flatmap.system, limits)],
+                       ["y", "c", "r"], ["values", "margins"])
 
-    Inputs: x, integ (3 n_out, the integral of e), coef (nominal Taylor coefficients at the
-    period's start), refs (16 nR x C nominal robot references), noise (12 nR x C), wind
-    (3n x C), out_noise (3 n_out).  Outputs: x_next, integ_next, states (nx x C),
-    controller outputs (5 nR x C), robot position commands (3 nR x C), correction (3 n_out).
+
+def realizable_function(flatmap, amplification: float) -> ca.Function:
+    """(y, e) -> W e: the output error weighted by what the chain realizes (module docstring).
+
+    ``J`` = d(robot positions)/d(output positions) at the coefficients ``y``, by CasADi's AD of
+    the map's position jets (only the orders the positions need)."""
+    K = flatmap.order
+    n_out, nR = len(flatmap.outputs), len(flatmap.system.robots)
+    y = ca.SX.sym("y", flatmap.symbolic_inputs())
+    e = ca.SX.sym("e", 3 * n_out)
+    pts, yaws = flatmap.unpack(y)
+    J = flatmap.jets(pts, yaws)
+    pos = ca.vertcat(*[J["P"][r.point].c[0] for r in flatmap.system.robots])
+    idx = [a * 3 * (K + 1) + i for a in range(n_out) for i in range(3)]
+    Jac = ca.jacobian(pos, ca.vertcat(*[y[i] for i in idx]))
+    A = (n_out / nR) * (Jac.T @ Jac) / amplification ** 2
+    M = ca.SX.eye(3 * n_out) + A @ A
+    return ca.Function("realizable", [y, e], [ca.solve(M, e)], ["y", "e"], ["We"])
+
+
+def _scale_to(v, n_out, bound):
+    """v (3 n_out) scaled so that no output's 3-vector exceeds ``bound`` in norm."""
+    norms = ca.vertcat(*[ca.norm_2(v[3 * a:3 * a + 3]) for a in range(n_out)])
+    big = ca.mmax(norms)
+    return v * ca.fmin(1.0, bound / (big + 1e-300)), big > bound
+
+
+def feedback_block_function(step: ca.Function, flatmap, C: int, dt: float, fb,
+                            limits: GuardLimits) -> ca.Function:
+    """One output-feedback period: measure, integrate, guard, map, then C control steps.
+
+    Inputs: x, c (3 n_out, the correction), coef (nominal Taylor coefficients at the period's
+    start), floor (the guard's margin floors, min(0, nominal margins)), refs (16 nR x C
+    nominal robot references), noise (12 nR x C), wind (3n x C), out_noise (3 n_out), theta
+    (the true cable's numbers).  Outputs: x_next, c_next, states (nx x C), controller outputs
+    (5 nR x C), robot position commands (3 nR x C), correction (3 n_out), status (index in
+    :data:`STATUS`).
     """
     s = flatmap.system
     K = flatmap.order
     nR = len(s.robots)
     n_out = len(flatmap.outputs)
-    fmap = map_function(flatmap)
+    mode = fb.mode
+    cmap = corrected_map_function(flatmap, limits, mode == "integral-literal")
     loop = step.mapaccum("steps", C)
     nx = step.size1_in(0)
     x = ca.MX.sym("x", nx)
-    integ = ca.MX.sym("integ", 3 * n_out)
+    c = ca.MX.sym("c", 3 * n_out)
     coef = ca.MX.sym("coef", flatmap.symbolic_inputs())
+    nm = cmap.size1_out(1)
+    floor = ca.MX.sym("floor", nm)
     refs = ca.MX.sym("refs", REF_SIZE * nR, C)
     nz = ca.MX.sym("noise", NOISE_SIZE * nR, C)
     wd = ca.MX.sym("wind", 3 * s.n, C)
     onz = ca.MX.sym("out_noise", 3 * n_out)
+    th = ca.MX.sym("theta", step.size1_in(4))
+    T = C * dt
     stride = 3 * (K + 1)
     ym = ca.vertcat(*[x[3 * (q - 1):3 * q] for q in flatmap.outputs]) + onz
     yd = ca.vertcat(*[coef[a * stride:a * stride + 3] for a in range(n_out)])
     e = yd - ym
-    integ1 = integ + e * (C * dt)
-    kiv = ca.DM(np.tile(ki, n_out))
-    corr = kiv * integ1
-    dcorr = kiv * e
-    pieces = []
-    for a in range(n_out):
-        pieces += [corr[3 * a:3 * a + 3], dcorr[3 * a:3 * a + 3], ca.MX.zeros(3 * (K - 1), 1)]
-    pieces.append(ca.MX.zeros(coef.size1() - stride * n_out, 1))
-    val = fmap(coef + ca.vertcat(*pieces))             # per robot: p, v, f, W, W' (15)
+    kiv = ca.DM(np.tile(np.asarray(fb.ki, float), n_out))
     nom = refs[:, 0]
+    if mode == "integral":
+        rate = kiv * realizable_function(flatmap, fb.amplification)(coef, e)
+        rate, _ = _scale_to(rate, n_out, fb.rate_limit)
+        c1, clipped = _scale_to(c + T * rate, n_out, fb.max_correction)
+        rate = ca.if_else(clipped, ca.MX.zeros(3 * n_out, 1), rate)
+        v1, m1 = cmap(coef, c1, rate)
+        c2 = fb.shrink * c
+        v2, m2 = cmap(coef, c2, ca.MX.zeros(3 * n_out, 1))
+        ok1 = ca.mmin(m1 - floor) >= 0
+        ok2 = ca.mmin(m2 - floor) >= 0
+        zero_v = _nominal_values(nom, nR)
+        val = ca.if_else(ok1, v1, ca.if_else(ok2, v2, zero_v))
+        c_acc = ca.if_else(ok1, c1, ca.if_else(ok2, c2, ca.MX.zeros(3 * n_out, 1)))
+        status = ca.if_else(ok1, 0, ca.if_else(ok2, 1, 2))
+    else:
+        rate = kiv * e
+        c_acc = c + T * rate
+        val, _ = cmap(coef, c_acc, rate)
+        status = ca.MX(0)
     d_parts, dv_parts = [], []
     for j in range(nR):
         vj, rj = val[15 * j:15 * (j + 1)], nom[REF_SIZE * j:REF_SIZE * (j + 1)]
@@ -110,13 +218,41 @@ def feedback_block_function(step: ca.Function, flatmap, C: int, dt: float,
     dvel = ca.vertcat(*dv_parts)
     tau = ca.DM(np.arange(C) * dt).T
     refs_c = refs + ca.repmat(delta, 1, C) + ca.mtimes(dvel, tau)
-    Xb, Yb = loop(x, refs_c, nz, wd)
+    Xb, Yb = loop(x, refs_c, nz, wd, ca.repmat(th, 1, C))
     cmd = ca.vertcat(*[refs_c[REF_SIZE * j:REF_SIZE * j + 3, :] for j in range(nR)])
-    return ca.Function("feedback_block", [x, integ, coef, refs, nz, wd, onz],
-                       [Xb[:, C - 1], integ1, Xb, Yb, cmd, corr],
-                       ["x", "integ", "coef", "refs", "noise", "wind", "out_noise"],
-                       ["x_next", "integ_next", "states", "y", "cmd", "correction"])
+    return ca.Function("feedback_block", [x, c, coef, floor, refs, nz, wd, onz, th],
+                       [Xb[:, C - 1], c_acc, Xb, Yb, cmd, c_acc, status],
+                       ["x", "c", "coef", "floor", "refs", "noise", "wind", "out_noise",
+                        "theta"],
+                       ["x_next", "c_next", "states", "y", "cmd", "correction", "status"])
 
+
+def _nominal_values(nom, nR):
+    """The nominal references in the corrected map's value layout (p, v, f, W, W')."""
+    parts = []
+    for j in range(nR):
+        rj = nom[REF_SIZE * j:REF_SIZE * (j + 1)]
+        parts += [rj[0:3], rj[3:6], rj[6:9], rj[10:13], rj[13:16]]
+    return ca.vertcat(*parts)
+
+
+def feedback_chunk_function(step, flatmap, C: int, B: int, dt: float, fb,
+                            limits: GuardLimits) -> ca.Function:
+    """B feedback periods in one Function: (x, c, coef (nc x B), floor (m x B), refs, noise,
+    wind (one column per step, B C), out_noise (3 n_out x B), theta) -> (x after each period,
+    c after each period, states, y, cmd (per step), correction, status (per period))."""
+    block = feedback_block_function(step, flatmap, C, dt, fb, limits)
+    acc = block.mapaccum("feedback_loop", B, 2)
+    ins = [ca.MX.sym(block.name_in(i), block.size1_in(i), block.size2_in(i) * B)
+           for i in range(2, 8)]
+    x = ca.MX.sym("x", block.size1_in(0))
+    c = ca.MX.sym("c", block.size1_in(1))
+    th = ca.MX.sym("theta", block.size1_in(8))
+    outs = acc(x, c, *ins, ca.repmat(th, 1, B))
+    return ca.Function("feedback_chunk", [x, c, *ins, th], list(outs),
+                       ["x", "c", "coef", "floor", "refs", "noise", "wind", "out_noise",
+                        "theta"],
+                       ["x_next", "c_next", "states", "y", "cmd", "correction", "status"])
 
 
 class FeedbackChunks:
@@ -124,57 +260,76 @@ class FeedbackChunks:
 
     Parameters
     ----------
-    step : the control step (:func:`~cableplan.sim.loop.closed_loop_function`).
+    make_step : callable returning the control step (:func:`~.loop.closed_loop_function`).
+    spec : :func:`~.codegen.describe` of what the step bakes in (the compile cache's key).
     reference : the reference protocol object (its ``output_derivs``).
     t0 : s, the first instant; K : number of control steps; dt : s.
-    chunk : s of simulated time per compiled call; feedback_rate : Hz; ki : (3,) 1/s.
+    chunk : s of simulated time per compiled call; fb : :class:`~.options.Feedback`.
+    limits : :class:`~.guard.GuardLimits`.
     out_noise_std : m, noise of the measured outputs; rng : numpy Generator (drawn here).
+    c0 : (3 n_out,) the correction at t0 (default zero).
     """
 
-    def __init__(self, step: ca.Function, reference, t0: float, K: int, dt: float,
-                 chunk: float, feedback_rate: float, ki: np.ndarray, out_noise_std: float,
-                 rng):
+    def __init__(self, make_step, spec: str, reference, t0: float, K: int, dt: float,
+                 chunk: float, fb, limits: GuardLimits, out_noise_std: float, rng,
+                 compile=None, c0=None):
+        from .codegen import compiled_function, describe
         fm = reference.flatmap
-        C = int(round(1.0 / (feedback_rate * dt)))
-        if C < 1 or abs(C * dt * feedback_rate - 1.0) > 1e-6:
-            raise ValueError(f"1/feedback_rate ({1 / feedback_rate:g} s) must be a multiple "
+        C = int(round(1.0 / (fb.rate * dt)))
+        if C < 1 or abs(C * dt * fb.rate - 1.0) > 1e-6:
+            raise ValueError(f"1/feedback_rate ({1 / fb.rate:g} s) must be a multiple "
                              f"of dt ({dt:g} s)")
         B = max(1, int(round(chunk / (C * dt))))
         self.C, self.B, self.steps = C, B, B * C
         self.n_out = len(fm.outputs)
-        self.nx = step.size1_in(0)
-        self.ny = step.size1_out(1)
-        self.nR = step.size1_in(1) // REF_SIZE
-        block = feedback_block_function(step, fm, C, dt, ki)
-        self.run = block.mapaccum("feedback_loop", B, 2)
+        fspec = describe(spec, fm.system, fm.outputs, C, B, dt, fb, limits)
+        self.run = compiled_function(
+            "feedback_chunk",
+            lambda: feedback_chunk_function(make_step(), fm, C, B, dt, fb, limits), fspec,
+            compile)
+        self.nx = self.run.size1_in(0)
+        self.nR = self.run.size1_in(4) // REF_SIZE
+        self.ny = self.run.size1_out(3)
         fb_idx = np.arange(0, K + self.steps, C)      # block starts (padded past the end)
         pd_fb, yd_fb = reference.output_derivs(t0 + fb_idx * dt)
         self.coef = np.ascontiguousarray(taylor_matrix(fm, pd_fb, yd_fb).T)  # (blocks, nc)
+        with np.errstate(all="ignore"):
+            nominal = margins_sampled(fm.evaluate(pd_fb, yd_fb), fm.system, limits)
+        self.floor = np.ascontiguousarray(np.minimum(np.nan_to_num(nominal, nan=0.0), 0.0))
         self.out_noise = rng.standard_normal((len(fb_idx), self.n_out * 3)) * out_noise_std
-        self.integ = np.zeros(3 * self.n_out)
+        self.c = np.zeros(3 * self.n_out) if c0 is None else np.array(c0, float)
         self._xacc = np.zeros((B, self.nx))
-        self._iacc = np.zeros((B, 3 * self.n_out))
+        self._cacc = np.zeros((B, 3 * self.n_out))
 
     def allocate(self, Kp: int) -> list:
-        """[robot position commands (Kp+1, 3 nR), corrections (blocks, 3 n_out)]."""
-        return [np.zeros((Kp + 1, 3 * self.nR)), np.zeros((self.coef.shape[0], 3 * self.n_out))]
+        """[robot position commands (Kp+1, 3 nR), corrections (blocks, 3 n_out),
+        guard status (blocks,)]."""
+        nb = self.coef.shape[0]
+        return [np.zeros((Kp + 1, 3 * self.nR)), np.zeros((nb, 3 * self.n_out)),
+                np.zeros(nb)]
 
-    def advance(self, runner, k: int, X, Y, ins: list, extra: list):
+    def advance(self, runner, k: int, X, Y, ins: list, extra: list, const=()):
         """Run the chunk of B periods starting at step k (a multiple of C) in place."""
         b0, B, steps = k // self.C, self.B, self.steps
         refs, noise, wind = ins
-        cmd, corr = extra
-        runner([X[k], self.integ, self.coef[b0:b0 + B], refs[k:k + steps], noise[k:k + steps],
-                wind[k:k + steps], self.out_noise[b0:b0 + B]],
-               [self._xacc, self._iacc, X[k + 1:k + 1 + steps], Y[k:k + steps],
-                cmd[k:k + steps], corr[b0:b0 + B]])
-        self.integ = self._iacc[-1].copy()
+        cmd, corr, status = extra
+        runner([X[k], self.c, self.coef[b0:b0 + B], self.floor[b0:b0 + B],
+                refs[k:k + steps], noise[k:k + steps], wind[k:k + steps],
+                self.out_noise[b0:b0 + B], *const],
+               [self._xacc, self._cacc, X[k + 1:k + 1 + steps], Y[k:k + steps],
+                cmd[k:k + steps], corr[b0:b0 + B], status[b0:b0 + B]])
+        self.c = self._cacc[-1].copy()
 
     def commands(self, extra: list, K: int):
         """(robot position commands (K+1, nR, 3), corrections (K+1, n_out, 3)) per instant."""
-        cmd, corr = extra
+        cmd, corr, _ = extra
         robot_cmd = cmd[:K + 1].reshape(K + 1, self.nR, 3)
         robot_cmd[K] = robot_cmd[K - 1]
         correction = np.repeat(corr, self.C, axis=0)[:K + 1].reshape(K + 1, self.n_out, 3)
         correction[K] = correction[K - 1]
         return robot_cmd, correction
+
+    def guard_counts(self, extra: list, k0: int, K: int) -> dict:
+        """{status: number of feedback periods} over the steps k0..K."""
+        status = extra[2][k0 // self.C:max(k0 // self.C + 1, -(-K // self.C))]
+        return {nm: int(np.sum(status == i)) for i, nm in enumerate(STATUS)}

@@ -54,15 +54,19 @@ def _expm(v):
 
 
 def sample_grid(reference, t: np.ndarray, duration: float) -> dict:
-    """``reference.sample(t)``, evaluated once for the instants after the plan's end (where
-    the protocol says the reference is at rest) and broadcast."""
-    inside = t <= duration
-    if inside.all():
+    """``reference.sample(t)`` (t increasing), evaluated once for the instants before 0 and
+    after the plan's end (where the protocol says the reference is at rest) and broadcast."""
+    before, after = t < 0, t > duration
+    if not before.any() and not after.any():
         return reference.sample(t)
-    n_in = int(inside.sum())
-    ts = np.append(t[inside], t[~inside][0])
+    inside = ~before & ~after
+    ts = np.concatenate([[0.0] if before.any() else [], t[inside],
+                         [t[after][0]] if after.any() else []])
     S = reference.sample(ts)
-    src = np.minimum(np.arange(t.size), n_in)
+    b = 1 if before.any() else 0
+    # row of ts for each instant: 0 before the start, then one each, the last after the end
+    src = np.clip(np.arange(t.size) - int(before.sum()) + b, 0, ts.size - 1)
+    src[before] = 0
 
     def expand(v):
         if isinstance(v, dict):

@@ -19,8 +19,9 @@ from ..model import CableSystem
 from .control import REF_SIZE, Gains, lee_control
 from .dynamics import Dynamics, expm_so3
 
-__all__ = ["closed_loop_function", "measured_state", "run_loop", "LoopRun", "Buffered", "Progress",
-           "NOISE_SIZE", "OUT_SIZE"]
+__all__ = ["closed_loop_function", "chunk_function", "plant_spec", "nominal_chunk",
+           "measured_state", "run_loop", "LoopRun", "Buffered", "Progress", "NOISE_SIZE",
+           "OUT_SIZE"]
 
 NOISE_SIZE = 12  # per robot: position (3), velocity (3), attitude (3, rotation vector), rate (3)
 OUT_SIZE = 5     # per robot: thrust command (saturated), torque (3), thrust before saturation
@@ -41,9 +42,10 @@ def closed_loop_function(dyn: Dynamics, planning: CableSystem, gains: Gains, h: 
     """One control step: measure (with noise), Lee control, ``substeps`` RKMK4 steps.
 
     The function maps ``x`` (plant state, ``dyn.layout``), ``ref`` (REF_SIZE nR references),
-    ``noise`` (NOISE_SIZE nR measurement errors) and ``wind`` (3n forces, N) to ``x_next`` and
-    ``y`` (OUT_SIZE nR: thrust (N), torque (N m), thrust before saturation (N)).  The
-    controllers use the planning model's masses (``planning``); ``h`` is the step in s.
+    ``noise`` (NOISE_SIZE nR measurement errors), ``wind`` (3n forces, N) and ``theta`` (the
+    true cable's numbers, ``dyn.cable_values()``) to ``x_next`` and ``y`` (OUT_SIZE nR:
+    thrust (N), torque (N m), thrust before saturation (N)).  The controllers use the planning
+    model's masses (``planning``); ``h`` is the step in s.
     """
     s = dyn.system
     L = dyn.layout
@@ -52,6 +54,7 @@ def closed_loop_function(dyn: Dynamics, planning: CableSystem, gains: Gains, h: 
     ref = ca.SX.sym("ref", REF_SIZE * nR)
     nz = ca.SX.sym("noise", NOISE_SIZE * nR)
     w = ca.SX.sym("wind", 3 * s.n)
+    th = ca.SX.sym("theta", dyn.n_theta)
     u_parts, y_parts = [], []
     for j, r in enumerate(s.robots):
         pm, vm, Rm, Wm = measured_state(x, L, s, j, nz)
@@ -63,9 +66,40 @@ def closed_loop_function(dyn: Dynamics, planning: CableSystem, gains: Gains, h: 
     u = ca.vertcat(*u_parts)
     xn = x
     for _ in range(substeps):
-        xn = dyn.step_sym(xn, u, w, h / substeps)
-    return ca.Function("closed_loop", [x, ref, nz, w], [xn, ca.vertcat(*y_parts)],
-                       ["x", "ref", "noise", "wind"], ["x_next", "y"])
+        xn = dyn.step_sym(xn, u, w, h / substeps, th)
+    return ca.Function("closed_loop", [x, ref, nz, w, th], [xn, ca.vertcat(*y_parts)],
+                       ["x", "ref", "noise", "wind", "theta"], ["x_next", "y"])
+
+
+def chunk_function(step: ca.Function, steps: int, name: str = "sim_chunk") -> ca.Function:
+    """``steps`` control steps of ``step`` (x, ref, noise, wind, theta -> x_next, y) in one
+    Function: (x0, refs, noise, wind (one column per step), theta) -> (states, y) with one
+    column per step (states after each step); ``theta`` is held over the chunk."""
+    acc = step.mapaccum("steps", steps)
+    x = ca.MX.sym("x", step.size1_in(0))
+    ins = [ca.MX.sym(step.name_in(i), step.size1_in(i), steps) for i in (1, 2, 3)]
+    th = ca.MX.sym("theta", step.size1_in(4))
+    X, Y = acc(x, *ins, ca.repmat(th, 1, steps))
+    return ca.Function(name, [x, *ins, th], [X, Y], ["x", "refs", "noise", "wind", "theta"],
+                       ["states", "y"])
+
+
+def plant_spec(dyn: Dynamics) -> tuple:
+    """What of the true system a compiled step bakes in (its cable's numbers are inputs)."""
+    s = dyn.system
+    return ("plant", s.n, s.robots, None if s.anchor is None else s.anchor.position,
+            s.gravity, dyn.motor_tau, dyn.slack)
+
+
+def nominal_chunk(dyn: Dynamics, planning: CableSystem, gains: Gains, dt: float,
+                  substeps: int, steps: int, compile=None) -> ca.Function:
+    """The compiled chunk (:func:`chunk_function`) of the plan-mode closed loop."""
+    from .codegen import compiled_function, describe
+    spec = describe(plant_spec(dyn), planning, gains, dt, substeps, steps)
+    return compiled_function(
+        "closed_loop_chunk",
+        lambda: chunk_function(closed_loop_function(dyn, planning, gains, dt, substeps),
+                               steps, "closed_loop_chunk"), spec, compile)
 
 
 
@@ -98,8 +132,8 @@ class Buffered:
 class Progress:
     """Plain-text progress bar on stderr."""
 
-    def __init__(self, total: float, enabled: bool, width: int = 30):
-        self.total, self.enabled, self.width = total, enabled, width
+    def __init__(self, total: float, enabled: bool, width: int = 30, t0: float = 0.0):
+        self.total, self.enabled, self.width, self.t0_sim = total, enabled, width, t0
         self.t0 = time.perf_counter()
         self.last = -1.0
 
@@ -110,10 +144,11 @@ class Progress:
         if not force and now - self.last < 0.2:
             return
         self.last = now
-        frac = min(max(t / self.total, 0.0), 1.0) if self.total > 0 else 1.0
+        span = self.total - self.t0_sim
+        frac = min(max((t - self.t0_sim) / span, 0.0), 1.0) if span > 0 else 1.0
         nfill = int(round(frac * self.width))
         el = now - self.t0
-        rtf = t / el if el > 0 else float("inf")
+        rtf = (t - self.t0_sim) / el if el > 0 else float("inf")
         sys.stderr.write(f"\rsimulate [{'#' * nfill}{'.' * (self.width - nfill)}] "
                          f"{100 * frac:5.1f}%  t={t:6.2f}/{self.total:.2f} s  "
                          f"{rtf:6.1f}x real time")
@@ -150,7 +185,7 @@ def _padded(a: np.ndarray, K: int, Kp: int) -> np.ndarray:
 
 
 def run_loop(run: ca.Function, x0: np.ndarray, per_step: list, K: int, steps: int,
-             check, progress: Progress, t: np.ndarray, block=None) -> LoopRun:
+             check, progress: Progress, t: np.ndarray, block=None, const=()) -> LoopRun:
     """Advance ``run`` chunk by chunk over K steps, stopping at the first diverged state.
 
     Parameters
@@ -164,6 +199,8 @@ def run_loop(run: ca.Function, x0: np.ndarray, per_step: list, K: int, steps: in
         diverged state of the m states after step k0.
     progress : :class:`Progress`; t : (K+1,) s, the logged instants.
     block : None, or a :class:`~cableplan.sim.feedback.FeedbackChunks`.
+    const : arrays passed unchanged to every chunk after the per-step ones (the true cable's
+        numbers ``theta``).
     """
     Kp = K + steps                     # padded by one chunk; the extra steps are discarded
     ins = [_padded(a, K, Kp) for a in per_step]
@@ -174,15 +211,16 @@ def run_loop(run: ca.Function, x0: np.ndarray, per_step: list, K: int, steps: in
     Y = np.zeros((Kp + 1, ny))
     runner = Buffered(run)
     extra = [] if block is None else block.allocate(Kp)
+    const = [np.ascontiguousarray(c, dtype=float) for c in const]
     k, K_eff, reason = 0, K, None
     while k < K:
         m = min(steps, K - k)
         with np.errstate(all="ignore"):
             if block is None:
-                runner([X[k]] + [a[k:k + steps] for a in ins],
+                runner([X[k]] + [a[k:k + steps] for a in ins] + list(const),
                        [X[k + 1:k + 1 + steps], Y[k:k + steps]])
             else:
-                block.advance(runner, k, X, Y, ins, extra)
+                block.advance(runner, k, X, Y, ins, extra, const)
         bad = check(X[k + 1:k + 1 + m], k)
         if bad is not None:
             j, why = bad

@@ -19,7 +19,7 @@ from .firmware import (FIRMWARE_GRAVITY, SETPOINT_SIZE, STATE_SIZE, FirmwareGain
                        firmware_lee_control)
 from .loop import NOISE_SIZE, measured_state
 
-__all__ = ["onboard_step_function", "onboard_masses", "hover_integrals"]
+__all__ = ["onboard_step_function", "onboard_chunk", "onboard_masses", "hover_integrals"]
 
 
 def onboard_masses(system, gains: FirmwareGains) -> list:
@@ -60,7 +60,7 @@ def onboard_step_function(dyn: Dynamics, gains: FirmwareGains, h: float, n_sub: 
     ``n_sub`` RKMK4 steps of h / n_sub.
 
     Inputs ``x`` (L.size + STATE_SIZE nR), ``ref`` (SETPOINT_SIZE nR), ``noise`` (NOISE_SIZE
-    nR), ``wind`` (3n, N); outputs ``x_next`` and ``y`` (per robot: thrust, torque (3), thrust
+    nR), ``wind`` (3n, N), ``theta`` (the true cable's numbers); outputs ``x_next`` and ``y`` (per robot: thrust, torque (3), thrust
     before saturation).  ``masses``: the controllers' mass parameters (default
     :func:`onboard_masses`).
     """
@@ -72,6 +72,7 @@ def onboard_step_function(dyn: Dynamics, gains: FirmwareGains, h: float, n_sub: 
     sp = ca.SX.sym("ref", SETPOINT_SIZE * nR)
     nz = ca.SX.sym("noise", NOISE_SIZE * nR)
     w = ca.SX.sym("wind", 3 * s.n)
+    th = ca.SX.sym("theta", dyn.n_theta)
     xp = x[:L.size]
     u_parts, y_parts, c_next = [], [], []
     for j, r in enumerate(s.robots):
@@ -86,7 +87,20 @@ def onboard_step_function(dyn: Dynamics, gains: FirmwareGains, h: float, n_sub: 
     u = ca.vertcat(*u_parts)
     xn = xp
     for _ in range(n_sub):
-        xn = dyn.step_sym(xn, u, w, h / n_sub)
-    return ca.Function("onboard_loop", [x, sp, nz, w],
+        xn = dyn.step_sym(xn, u, w, h / n_sub, th)
+    return ca.Function("onboard_loop", [x, sp, nz, w, th],
                        [ca.vertcat(xn, *c_next), ca.vertcat(*y_parts)],
-                       ["x", "ref", "noise", "wind"], ["x_next", "y"])
+                       ["x", "ref", "noise", "wind", "theta"], ["x_next", "y"])
+
+
+def onboard_chunk(dyn: Dynamics, gains: FirmwareGains, h: float, n_sub: int, steps: int,
+                  masses=None, compile=None) -> ca.Function:
+    """The compiled chunk (:func:`~cableplan.sim.loop.chunk_function`) of the onboard mode."""
+    from .codegen import compiled_function, describe
+    from .loop import chunk_function, plant_spec
+    masses = onboard_masses(dyn.system, gains) if masses is None else list(masses)
+    spec = describe(plant_spec(dyn), gains, masses, h, n_sub, steps)
+    return compiled_function(
+        "onboard_chunk",
+        lambda: chunk_function(onboard_step_function(dyn, gains, h, n_sub, masses), steps,
+                               "onboard_chunk"), spec, compile)

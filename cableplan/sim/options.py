@@ -13,7 +13,7 @@ import numpy as np
 
 from ..model import CableSystem
 
-__all__ = ["Wind", "Noise", "InitialError", "Limits", "coerce"]
+__all__ = ["Wind", "Noise", "InitialError", "Limits", "Feedback", "FEEDBACK_MODES", "coerce"]
 
 
 @dataclass(frozen=True)
@@ -124,6 +124,81 @@ class Limits:
     stretch_ratio: float = 3.0
     max_error: float = 5.0
     max_tilt_deg: float = 90.0
+
+
+FEEDBACK_MODES = ("integral", "integral-literal", "integral-outputs")
+
+
+@dataclass(frozen=True)
+class Feedback:
+    """Cable-output feedback (see :mod:`cableplan.sim.feedback`).
+
+    mode : ``'integral'`` (the well-posed one, default: the integral acts only in the output
+        directions the chain realizes with bounded robot motion, rate-limited, bounded, and
+        every corrected reference guarded), ``'integral-literal'`` (the paper's equation: the
+        integral of each output's error added to the next point of the propagation) or
+        ``'integral-outputs'`` (each output's reference corrected by its own integral,
+        unguarded: this package's earlier behaviour, for comparison).
+    ki : K_I, 1/s, a number or a (3,) diagonal (paper: 0.2).
+    rate : Hz, update rate of the corrected references (paper: 100).
+    rate_limit : m/s, largest rate of change of any output's correction (``integral``).
+    max_correction : m, largest correction of any output (``integral``).
+    amplification : robot motion per unit of output motion above which a direction of the
+        outputs is not integrated (``integral``; the chain's spacing direction needs ~100).
+    shrink : factor applied per update to a correction the guard rejects (``integral``).
+    tension_min, separation_min : N, m; the guard's limits (None: the plan's constraints, else
+        1 mN and 0.1 m); thrust and tilt limits are the planning robots'.
+    start : ``'hover'`` (before t = 0 the robots hover at the plan's start for ``settle`` s
+        with the feedback on, simulated like the rest of the run and left out of the
+        result: a flight starts after take-off and a hover) or ``'zero'`` (the feedback is
+        switched on at t = 0, as in the paper's experiment).  None: ``'hover'`` for
+        ``integral``, ``'zero'`` for the others.
+    settle : s of that hover (None: 5 / K_I, at most 60 s; rounded to whole periods).
+    """
+
+    mode: str = "integral"
+    ki: object = 0.2
+    rate: float = 100.0
+    rate_limit: float = 0.1
+    max_correction: float = 0.5
+    amplification: float = 4.0
+    shrink: float = 0.9
+    tension_min: float | None = None
+    separation_min: float | None = None
+    start: str | None = None
+    settle: float | None = None
+
+    def __post_init__(self):
+        if self.mode not in FEEDBACK_MODES:
+            raise ValueError(f"feedback mode must be one of {FEEDBACK_MODES}, got {self.mode!r}")
+        ki = np.broadcast_to(np.asarray(self.ki, float), (3,))
+        if np.any(ki < 0) or not np.all(np.isfinite(ki)):
+            raise ValueError("ki must be >= 0")
+        object.__setattr__(self, "ki", tuple(float(v) for v in ki))
+        for k in ("rate", "rate_limit", "max_correction", "amplification"):
+            if not float(getattr(self, k)) > 0:
+                raise ValueError(f"feedback {k} must be > 0")
+        if not 0 <= self.shrink < 1:
+            raise ValueError("feedback shrink must be in [0, 1)")
+        if self.start is None:
+            object.__setattr__(self, "start", "hover" if self.mode == "integral" else "zero")
+        if self.start not in ("hover", "zero"):
+            raise ValueError(f"feedback start must be 'hover' or 'zero', got {self.start!r}")
+        if self.settle is not None and not float(self.settle) >= 0:
+            raise ValueError("feedback settle must be >= 0 s")
+
+    @property
+    def settle_s(self) -> float:
+        """s of simulated hover before t = 0 (0 with ``start='zero'``), whole periods."""
+        if self.start != "hover":
+            return 0.0
+        ki = max(self.ki)
+        s = min(60.0, 5.0 / ki) if self.settle is None and ki > 0 else float(self.settle or 0)
+        return round(s * self.rate) / self.rate
+
+    def to_dict(self) -> dict:
+        return {f.name: (list(v) if isinstance(v := getattr(self, f.name), tuple) else v)
+                for f in fields(self)}
 
 
 def coerce(cls, v, name):

@@ -21,7 +21,10 @@ class SimResult:
     outputs: output points; y_ref (K+1, n_out, 3) planned outputs;
     robot_ref (K+1, nR, 3) planned robot positions; robot_cmd (K+1, nR, 3) the references the
     robots were given (planned + output feedback correction); correction (K+1, n_out, 3)
-    K_I int e dt.  ``summary`` is the dict written to summary.json.
+    the output feedback's correction of the output references (m).  slack_s (S,) s each
+    segment spent shorter than its rest length (slack: no force on the true side);
+    guard_counts: {status: feedback periods} of the well-posed feedback's guard, or None.
+    ``summary`` is the dict written to summary.json.
     """
 
     t: np.ndarray
@@ -48,6 +51,8 @@ class SimResult:
     settings: dict
     wall_time_s: float
     timing: dict = field(default_factory=dict)
+    slack_s: np.ndarray | None = None
+    guard_counts: dict | None = None
     summary: dict = field(default_factory=dict)
 
     @property
@@ -78,6 +83,24 @@ def _min_separation(Pr: np.ndarray):
     d = [np.linalg.norm(Pr[:, a] - Pr[:, b], axis=-1).min()
          for a in range(nR) for b in range(a + 1, nR)]
     return float(min(d))
+
+
+def _slack(res: SimResult) -> dict:
+    """{segment number: s slack} (segment 0 is the anchor's)."""
+    if res.slack_s is None:
+        return {}
+    first = 0 if res.system.anchor is not None else 1
+    return {str(first + i): float(v) for i, v in enumerate(res.slack_s)}
+
+
+def _guard(res: SimResult):
+    """The feedback guard's counts and the fraction of periods it changed the candidate."""
+    g = res.guard_counts
+    if not g:
+        return None
+    tot = sum(g.values())
+    return {"periods": dict(g), "intervened_fraction":
+            (tot - g.get("accepted", 0)) / tot if tot else 0.0}
 
 
 def summarize(res: SimResult) -> dict:
@@ -120,6 +143,9 @@ def summarize(res: SimResult) -> dict:
         "min_robot_z_m": fin(float(np.min(res.P[:, idx, 2]))),
         "min_robot_separation_m": fin(_min_separation(res.P[:, idx])),
         "min_point_z_m": fin(float(np.min(res.P[..., 2]))),
+        "slack_time_s": _slack(res),
+        "slack_total_s": float(np.sum(res.slack_s)) if res.slack_s is not None else 0.0,
+        "feedback_guard": _guard(res),
         "simulated_s": sim_t,
         "wall_time_s": res.wall_time_s,
         "real_time_factor": sim_t / res.wall_time_s if res.wall_time_s > 0 else None,

@@ -48,15 +48,18 @@ from ..model import CableSystem
 from .control import Gains
 from .divergence import first_divergence
 from .dynamics import Dynamics
+from .codegen import describe
 from .feedback import FeedbackChunks, map_function, taylor_matrix
 from .firmware import ATTITUDE_RATE_HZ, FirmwareGains
+from .guard import guard_limits
 from .initial import check_true_system, initial_state, robot_refs, same_cable, sample_grid
-from .loop import NOISE_SIZE, OUT_SIZE, Progress, closed_loop_function, run_loop
-from .onboard import hover_integrals, onboard_step_function
-from .options import InitialError, Limits, Noise, Wind, coerce
+from .loop import (NOISE_SIZE, OUT_SIZE, Progress, closed_loop_function, nominal_chunk,
+                   plant_spec, run_loop)
+from .onboard import hover_integrals, onboard_chunk
+from .options import FEEDBACK_MODES, Feedback, InitialError, Limits, Noise, Wind, coerce
 from .result import SimResult, summarize
 
-__all__ = ["simulate", "SimResult", "Wind", "Noise", "InitialError", "Limits"]
+__all__ = ["simulate", "SimResult", "Wind", "Noise", "InitialError", "Limits", "Feedback"]
 
 # names of the module before its split, still imported by tests and scripts
 _map_function, _taylor_matrix, _robot_refs = map_function, taylor_matrix, robot_refs
@@ -68,7 +71,8 @@ def simulate(reference, true_system: CableSystem | None = None, feedback: str | 
              initial_error=None, motor_tau: float | None = None, seed: int = 0,
              gains: Gains | None = None, substeps: int = 1, feedback_rate: float = 100.0,
              limits: Limits | None = None, chunk: float = 0.5, progress: bool = False,
-             setpoints=None, firmware_gains: FirmwareGains | None = None) -> SimResult:
+             setpoints=None, firmware_gains: FirmwareGains | None = None,
+             slack: bool = True, compile: bool | None = None) -> SimResult:
     """Simulate the closed loop on ``reference`` (see the module docstring).
 
     Parameters
@@ -77,8 +81,11 @@ def simulate(reference, true_system: CableSystem | None = None, feedback: str | 
         sample(t)`` (physical time, at rest outside [0, duration]).
     true_system : the system flown (default: the planning one); same points, anchor and robots.
         Its robots' thrust limits apply.
-    feedback : None (open loop on the cable: robots track the plan) or ``'integral'``.
-    ki : K_I of the output feedback, 1/s (a number or a (3,) diagonal); paper: 0.2.
+    feedback : None (open loop on the cable: robots track the plan), a mode of
+        :class:`Feedback` (``'integral'``: the well-posed default; ``'integral-literal'``: the
+        paper's equation; ``'integral-outputs'``), a :class:`Feedback` or a dict of its fields.
+    ki : K_I of the output feedback, 1/s (a number or a (3,) diagonal); paper: 0.2 (used
+        when ``feedback`` is a mode name).
     dt : control and integration step, s.
     t_end : simulated time, s (default the plan's duration); past it the reference is at rest.
     wind : :class:`Wind`, a dict of its fields, a (3,) constant force per point, or None.
@@ -88,7 +95,7 @@ def simulate(reference, true_system: CableSystem | None = None, feedback: str | 
     seed : seed of the wind gust and noise draws.
     gains : :class:`~cableplan.sim.control.Gains` (default Crazyflie-size).
     substeps : integration steps per control step.
-    feedback_rate : Hz, the output feedback's update rate.
+    feedback_rate : Hz, the output feedback's update rate (with a mode name).
     limits : :class:`Limits` of divergence.
     chunk : s of simulated time per compiled call (open loop on the cable).
     progress : print a progress bar on stderr.
@@ -99,25 +106,23 @@ def simulate(reference, true_system: CableSystem | None = None, feedback: str | 
         the source delivers, ``dt`` being the integration step (a divisor of 2 ms).
     firmware_gains : :class:`~cableplan.sim.firmware.FirmwareGains` of the onboard controller
         (default the firmware's).
+    slack : the true cable cannot push: a segment shorter than its rest length carries no
+        force (default).  False: linear springs both ways (the planning model's law).
+    compile : compile the loop to C (None: when a C compiler is found; see
+        :mod:`cableplan.sim.codegen`).
     """
     t_wall0 = time.perf_counter()
     planning, fm = reference.system, reference.flatmap
     true = planning if true_system is None else true_system
     check_true_system(planning, true)
-    if feedback in ("none", "open", False):
-        feedback = None
-    if feedback not in (None, "integral"):
-        raise ValueError(f"feedback must be None or 'integral', got {feedback!r}")
+    fb = _feedback(feedback, ki, feedback_rate)
     source = None if setpoints in (None, "plan") else setpoints
     if source is not None and not hasattr(source, "setpoints"):
         raise ValueError(f"setpoints must be None, 'plan' or a setpoint source, got "
                          f"{setpoints!r}")
-    if source is not None and feedback:
-        raise ValueError("feedback 'integral' needs setpoints 'plan' (the output feedback "
+    if source is not None and fb is not None:
+        raise ValueError(f"feedback {fb.mode!r} needs setpoints 'plan' (the output feedback "
                          "recomputes the plan's references)")
-    ki = np.broadcast_to(np.asarray(ki, float), (3,)).copy()
-    if np.any(ki < 0) or not np.all(np.isfinite(ki)):
-        raise ValueError("ki must be >= 0")
     dt = float(dt)
     if not dt > 0:
         raise ValueError("dt must be > 0")
@@ -139,7 +144,9 @@ def simulate(reference, true_system: CableSystem | None = None, feedback: str | 
     K = int(round(t_end / h))
     if K < 1:
         raise ValueError(f"t_end ({t_end:g} s) must be at least one control step ({h:g} s)")
-    t = np.arange(K + 1) * h
+    k0 = int(round(fb.settle_s / h)) if fb is not None else 0   # steps of hover before t = 0
+    K += k0
+    t = (np.arange(K + 1) - k0) * h
     nR, n = len(true.robots), true.n
     names = tuple(r.name for r in true.robots)
 
@@ -148,8 +155,10 @@ def simulate(reference, true_system: CableSystem | None = None, feedback: str | 
     ref_nom = robot_refs(S, planning)                      # (K+1, nR, 16)
     y_ref = S["p"][:, [q - 1 for q in fm.outputs]].copy()  # (K+1, n_out, 3)
     robot_ref = S["p"][:, [r.point - 1 for r in planning.robots]].copy()
-    dyn = Dynamics(true, motor_tau)
+    dyn = Dynamics(true, motor_tau, slack=slack)
+    theta = dyn.cable_values()
     L = dyn.layout
+    limits_g = guard_limits(reference, fb.tension_min, fb.separation_min) if fb else None
     x0, start_note = initial_state(dyn, planning, S, ie)
 
     # -- disturbances, drawn up front (reproducible) ----------------------------------------
@@ -158,33 +167,36 @@ def simulate(reference, true_system: CableSystem | None = None, feedback: str | 
 
     # -- compile the loop and run it chunk by chunk -------------------------------------------
     t_setup = time.perf_counter()
-    if source is None:
-        step = closed_loop_function(dyn, planning, gains, dt, substeps)
+    block = None
+    if fb is not None:
+        block = FeedbackChunks(
+            lambda: closed_loop_function(dyn, planning, gains, dt, substeps),
+            describe(plant_spec(dyn), planning, gains, dt, substeps), reference, t[0], K, dt,
+            chunk, fb, limits_g, noise.output, rng, compile)
+        run, steps = block.run, block.steps
+        refs = ref_nom.reshape(K + 1, -1)
+    elif source is None:
+        steps = max(1, int(round(chunk / dt)))
+        run = nominal_chunk(dyn, planning, gains, dt, substeps, steps, compile)
         refs = ref_nom.reshape(K + 1, -1)
     else:                                 # the firmware's controller on the files' setpoints
         fw_gains = FirmwareGains() if firmware_gains is None else firmware_gains
-        step = onboard_step_function(dyn, fw_gains, h, n_sub)
+        steps = max(1, int(round(chunk / h)))
+        run = onboard_chunk(dyn, fw_gains, h, n_sub, steps, compile=compile)
         refs = source.setpoints(t, names).reshape(K + 1, -1)
         sp0 = refs[0].reshape(nR, -1)
         x0 = np.concatenate([x0, hover_integrals(true, fw_gains, ref_nom[0, :, 6:9],
                                                  sp0[:, 6:9])])
-    block = None
-    if feedback == "integral":
-        block = FeedbackChunks(step, reference, t[0], K, dt, chunk, feedback_rate, ki,
-                               noise.output, rng)
-        run, steps = block.run, block.steps
-    else:
-        steps = max(1, int(round(chunk / dt)))
-        run = step.mapaccum("loop", steps)
     seg_rest = true.rest_lengths
 
     def check(xs, k):
         return first_divergence(xs[:, :L.size], L, true, floor, limits,
                                 robot_ref[k + 1:k + 1 + len(xs)], seg_rest)
 
-    bar = Progress(t_end, progress)
+    bar = Progress(t_end, progress, t0=float(t[0]))
     t_loop = time.perf_counter()
-    out = run_loop(run, x0, [refs, meas_noise, wind_f], K, steps, check, bar, t, block)
+    out = run_loop(run, x0, [refs, meas_noise, wind_f], K, steps, check, bar, t, block,
+                   const=[theta])
     K_eff = out.K_eff
     if block is not None:
         robot_cmd, correction = block.commands(out.extra, K)
@@ -196,10 +208,10 @@ def simulate(reference, true_system: CableSystem | None = None, feedback: str | 
 
     # -- the result, trimmed to the simulated part --------------------------------------------
     t_post = time.perf_counter()
-    sl = slice(0, K_eff + 1)
-    X, Y = out.X[sl], out.Y[sl]
     if K_eff >= 1:
-        Y[K_eff] = Y[K_eff - 1]
+        out.Y[K_eff] = out.Y[K_eff - 1]
+    sl = slice(k0 if K_eff > k0 else 0, K_eff + 1)      # the hover before t = 0 left out
+    X, Y = out.X[sl], out.Y[sl]
     st = L.unpack(X[:, :L.size])
     Yr = Y.reshape(-1, nR, OUT_SIZE)
     if L.motor_lag:
@@ -207,13 +219,22 @@ def simulate(reference, true_system: CableSystem | None = None, feedback: str | 
     else:
         thrust, torque = Yr[..., 0].copy(), Yr[..., 1:4].copy()
     with np.errstate(all="ignore"):
-        tension = true.tensions(st["P"])
+        spring = true.tensions(st["P"])        # k (|d| - l): negative = shorter than rest
+    tension = np.maximum(spring, 0.0) if slack else spring
+    slack_s = (np.sum(spring[:-1] < 0, axis=0) * h if spring.shape[0] > 1
+               else np.zeros(spring.shape[1]))
+    guard = (block.guard_counts(out.extra, sl.start, K_eff)
+             if block is not None and fb.mode == "integral" else None)
     wall = time.perf_counter() - t_wall0
     timing = {"setup_s": t_setup - t_wall0, "compile_s": t_loop - t_setup,
               "loop_s": t_post - t_loop, "post_s": time.perf_counter() - t_post}
     settings = {
-        "feedback": feedback or "none", "ki_1_per_s": ki.tolist(), "dt_s": dt,
-        "substeps": substeps, "feedback_rate_Hz": feedback_rate if feedback else None,
+        "feedback": fb.mode if fb else "none", "ki_1_per_s": list(fb.ki) if fb else None,
+        "dt_s": dt, "substeps": substeps, "feedback_rate_Hz": fb.rate if fb else None,
+        "feedback_options": fb.to_dict() if fb else None,
+        "feedback_guard_limits": asdict(limits_g) if fb else None,
+        "feedback_settle_s": float(-t[0]),
+        "true_cable_slack": bool(slack),
         "t_end_s": t_end, "plan_duration_s": duration, "motor_tau_s": motor_tau,
         "seed": seed, "wind": asdict(wind), "noise": asdict(noise),
         "initial_error": ie.to_dict(), "gains": gains.to_dict(),
@@ -238,9 +259,23 @@ def simulate(reference, true_system: CableSystem | None = None, feedback: str | 
         correction=correction[sl], system=true, planning_system=planning, robot_names=names,
         duration=duration, diverged=diverged, reason=out.divergence,
         t_diverged=float(t[K_eff]) if diverged else None,
-        settings=settings, wall_time_s=wall, timing=timing)
+        settings=settings, wall_time_s=wall, timing=timing, slack_s=slack_s,
+        guard_counts=guard)
     res.summary = summarize(res)
     return res
+
+
+def _feedback(feedback, ki, rate) -> Feedback | None:
+    """The :class:`Feedback` of the ``feedback`` argument (None: open loop on the cable)."""
+    if feedback in (None, "none", "open", False):
+        return None
+    if isinstance(feedback, Feedback):
+        return feedback
+    if isinstance(feedback, dict):
+        return coerce(Feedback, feedback, "feedback")
+    if feedback not in FEEDBACK_MODES:
+        raise ValueError(f"feedback must be None or one of {FEEDBACK_MODES}, got {feedback!r}")
+    return Feedback(mode=feedback, ki=ki, rate=float(rate))
 
 
 def _onboard_period(dt: float, substeps: int) -> tuple:
