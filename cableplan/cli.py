@@ -203,6 +203,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(func=cmd_export)
     from .sim.cli import register as register_simulate
     register_simulate(sub)
+    from .sim.montecarlo_cli import register as register_montecarlo
+    register_montecarlo(sub)
     from .identify_cli import register as register_identify
     register_identify(sub)
     return p

@@ -129,6 +129,14 @@ def _run(argv):
     return args.func(args)
 
 
+def _run_cli(argv):
+    """``cableplan ARGV`` through the package's parser, errors raised (not turned into exit
+    codes) so that tests can read the key a ProblemError names."""
+    from cableplan.cli import build_parser
+    args = build_parser().parse_args(argv)
+    return args.func(args)
+
+
 def test_cli_simulate_with_other_cable(tmp_path, capsys):
     d, data = _make_plan_dir(tmp_path)
     other = tmp_path / "other.yaml"

@@ -15,7 +15,10 @@ from pathlib import Path
 
 from ..errors import ProblemError
 
-__all__ = ["register", "cmd_simulate", "load_true_system"]
+__all__ = ["register", "cmd_simulate", "load_true_system", "add_run_options", "run_options",
+           "FEEDBACK_CHOICES"]
+
+FEEDBACK_CHOICES = ("none", "integral", "integral-literal", "integral-outputs")
 
 
 def _vec3(text: str, flag: str):
@@ -59,20 +62,18 @@ def load_true_system(path, planning):
                        robots=planning.robots, anchor=cab["anchor"], gravity=planning.gravity)
 
 
-def cmd_simulate(args) -> int:
-    from ..plan import load_plan
-    from .output import write_sim
-    from .simulate import simulate
-
+def run_options(args, plan) -> tuple:
+    """(simulate's keyword arguments, true system or None, setpoint source or None) from the
+    options :func:`add_run_options` added; raises ProblemError naming a bad flag."""
     ki = _nonneg(args.ki, "--ki")
     dt = _nonneg(args.dt, "--dt", positive=True)
     hold = _nonneg(args.hold, "--hold")
     t_end = _nonneg(args.t_end, "--t-end", positive=True)
-    rate = _nonneg(args.rate, "--rate", positive=True)
     motor_tau = _nonneg(args.motor_tau, "--motor-tau", positive=True)
     noise = _nonneg(args.noise, "--noise")
     gust = _nonneg(args.gust, "--gust")
     gust_tau = _nonneg(args.gust_tau, "--gust-tau", positive=True)
+    settle = _nonneg(args.feedback_settle, "--feedback-settle")
     wind = None
     if args.wind is not None or gust:
         wind = {"mean": _vec3(args.wind, "--wind") if args.wind else (0.0, 0.0, 0.0),
@@ -80,20 +81,40 @@ def cmd_simulate(args) -> int:
     init = None
     if args.initial_offset is not None:
         init = {"robot_offset": _vec3(args.initial_offset, "--initial-offset")}
-    if not Path(args.dir).is_dir():
-        raise ProblemError("DIR", f"a plan directory written by 'cableplan solve'; no "
-                           f"directory {args.dir!r}")
-    plan = load_plan(args.dir)
     true = load_true_system(args.cable, plan.system) if args.cable else None
     source, fw_gains = _onboard_options(args, plan)
     if t_end is None:
         t_end = plan.duration + (hold or 0.0)
-    feedback = None if args.feedback == "none" else args.feedback
+    feedback = None
+    if args.feedback != "none":
+        feedback = {"mode": args.feedback, "ki": ki}
+        if args.feedback_start is not None:
+            feedback["start"] = args.feedback_start
+        if settle is not None:
+            feedback["settle"] = settle
+    elif args.feedback_start is not None or settle is not None:
+        raise ProblemError("--feedback-start/--feedback-settle", "--feedback integral (or "
+                           "another feedback mode)")
+    kw = dict(feedback=feedback, dt=dt, t_end=t_end, wind=wind, noise=noise,
+              initial_error=init, motor_tau=motor_tau, firmware_gains=fw_gains,
+              slack=not args.no_slack)
+    return kw, true, source
+
+
+def cmd_simulate(args) -> int:
+    from ..plan import load_plan
+    from .output import write_sim
+    from .simulate import simulate
+
+    rate = _nonneg(args.rate, "--rate", positive=True)
+    if not Path(args.dir).is_dir():
+        raise ProblemError("DIR", f"a plan directory written by 'cableplan solve'; no "
+                           f"directory {args.dir!r}")
+    plan = load_plan(args.dir)
+    kw, true, source = run_options(args, plan)
     try:
-        res = simulate(plan, true_system=true, feedback=feedback, ki=ki, dt=dt, t_end=t_end,
-                       wind=wind, noise=noise, initial_error=init, motor_tau=motor_tau,
-                       seed=args.seed, progress=not args.quiet, setpoints=source,
-                       firmware_gains=fw_gains)
+        res = simulate(plan, true_system=true, seed=args.seed, progress=not args.quiet,
+                       setpoints=source, **kw)
     except (ValueError, TypeError) as exc:
         if isinstance(exc, ProblemError):
             raise
@@ -151,21 +172,27 @@ def _onboard_options(args, plan):
     return source, FirmwareGains(mass=mass, Kpos_I=(fki or 0.0,) * 3)
 
 
-def register(subparsers) -> argparse.ArgumentParser:
-    """Add the ``simulate`` subcommand to ``subparsers`` (of ``argparse``)."""
-    p = subparsers.add_parser(
-        "simulate", help="closed-loop simulation of a plan (full dynamics, Lee control, "
-        "optional cable-output feedback); writes DIR/sim/",
-        description="Fly the plan in DIR on the full cable + quadrotor dynamics with a "
-        "geometric (Lee) controller per robot; write DIR/sim/summary.json, trajectory.csv "
-        "and figures.")
-    p.add_argument("dir", metavar="DIR", help="plan directory written by 'cableplan solve'")
+def add_run_options(p: argparse.ArgumentParser):
+    """The options of a simulated run (shared by ``simulate`` and ``montecarlo``)."""
     p.add_argument("--cable", metavar="OTHER.yaml", help="true cable (a problem file or a "
                    "file with a 'cable:' block); robots kept from the plan")
-    p.add_argument("--feedback", choices=("none", "integral"), default="none",
-                   help="cable-output feedback (paper: integral on the flat outputs)")
+    p.add_argument("--feedback", choices=FEEDBACK_CHOICES, default="none",
+                   help="cable-output feedback: 'integral' (well-posed: realizable directions "
+                   "only, rate-limited, every corrected reference guarded through the exact "
+                   "map), 'integral-literal' (the paper's equation: the integral added at the "
+                   "next point of the propagation), 'integral-outputs' (each output corrected "
+                   "on its own, unguarded)")
     p.add_argument("--ki", type=float, default=0.2, metavar="K",
                    help="integral gain K_I of the output feedback, 1/s (default 0.2)")
+    p.add_argument("--feedback-start", choices=("hover", "zero"), default=None,
+                   help="'hover': the feedback settles during a simulated hover at the start "
+                   "before t = 0 (default for 'integral'); 'zero': switched on at t = 0 "
+                   "(default for the others)")
+    p.add_argument("--feedback-settle", type=float, default=None, metavar="S",
+                   help="length of that hover in s (default 5/K_I, at most 60)")
+    p.add_argument("--no-slack", action="store_true",
+                   help="let the true cable push (linear springs both ways) instead of going "
+                   "slack when shorter than its rest length")
     p.add_argument("--hold", type=float, default=None, metavar="S",
                    help="simulate S more seconds after the plan ends, reference at rest")
     p.add_argument("--t-end", type=float, default=None, metavar="S",
@@ -202,6 +229,18 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--firmware-ki", type=float, default=None, metavar="K",
                    help="the onboard position integral gain ctrlLee.Kpos_I, 1/s^3 (firmware "
                    "default 0)")
+
+
+def register(subparsers) -> argparse.ArgumentParser:
+    """Add the ``simulate`` subcommand to ``subparsers`` (of ``argparse``)."""
+    p = subparsers.add_parser(
+        "simulate", help="closed-loop simulation of a plan (full dynamics, Lee control, "
+        "optional cable-output feedback); writes DIR/sim/",
+        description="Fly the plan in DIR on the full cable + quadrotor dynamics with a "
+        "geometric (Lee) controller per robot; write DIR/sim/summary.json, trajectory.csv "
+        "and figures.")
+    p.add_argument("dir", metavar="DIR", help="plan directory written by 'cableplan solve'")
+    add_run_options(p)
     p.add_argument("--rate", type=float, default=100.0, metavar="HZ",
                    help="sample rate of trajectory.csv (default 100)")
     p.add_argument("--animate", action="store_true", help="also write animation.gif")

@@ -23,9 +23,12 @@ correction's effect, extrapolated linearly in position.  Modes (:class:`~.option
     * *guard*: the candidate's corrected reference is evaluated by the exact map and its
       margins (:mod:`.guard`: planning-model tensions >= tension_min, thrust and tilt within
       the robots' limits, robot separation >= the minimum) must be >= min(0, the plan's own
-      margins).  Otherwise the previous correction times ``shrink`` is tried (held, rate 0),
-      else the nominal reference (no correction).  The accepted correction is the integrator's
-      state (anti-windup: it never integrates past what the guard accepts).
+      margins), and no robot reference may move more than ``robot_rate_limit`` T relative
+      to the nominal within the period T.  Otherwise the previous correction is held (rate
+      0; same checks), else it is shrunk (by ``shrink``, or less so that the robots' offsets
+      shrink at most at ``robot_rate_limit``; margins checked), else the nominal reference
+      is used (no correction).  The accepted correction is the integrator's state
+      (anti-windup: it never integrates past what the guard accepts).
 ``integral-literal`` (the paper's equation)
     ``p_{i+2}^d = p_{i+1}^d + F_{i+1}^d / k_{i+1} - l_{i+1} F_{i+1}^d / |F_{i+1}^d| +
     K_I int e_{i+1}``: the integral of each output's error is added to the point the map
@@ -52,8 +55,9 @@ from .loop import NOISE_SIZE
 __all__ = ["map_function", "taylor_matrix", "corrected_map_function", "realizable_function",
            "feedback_block_function", "feedback_chunk_function", "FeedbackChunks", "STATUS"]
 
-#: guard status per feedback period: candidate accepted, shrunk previous correction, nominal
-STATUS = ("accepted", "shrunk", "nominal")
+#: guard status per feedback period: the integrated candidate accepted, the previous correction
+#: held, the previous correction shrunk, the nominal reference (no correction)
+STATUS = ("accepted", "held", "shrunk", "nominal")
 _MAP_CACHE: dict = {}
 
 
@@ -157,10 +161,11 @@ def feedback_block_function(step: ca.Function, flatmap, C: int, dt: float, fb,
                             limits: GuardLimits) -> ca.Function:
     """One output-feedback period: measure, integrate, guard, map, then C control steps.
 
-    Inputs: x, c (3 n_out, the correction), coef (nominal Taylor coefficients at the period's
+    Inputs: x, z (the feedback's state: correction c (3 n_out, m) then the robot reference
+    offsets from the nominal d (3 nR, m)), coef (nominal Taylor coefficients at the period's
     start), floor (the guard's margin floors, min(0, nominal margins)), refs (16 nR x C
     nominal robot references), noise (12 nR x C), wind (3n x C), out_noise (3 n_out), theta
-    (the true cable's numbers).  Outputs: x_next, c_next, states (nx x C), controller outputs
+    (the true cable's numbers).  Outputs: x_next, z_next, states (nx x C), controller outputs
     (5 nR x C), robot position commands (3 nR x C), correction (3 n_out), status (index in
     :data:`STATUS`).
     """
@@ -173,7 +178,7 @@ def feedback_block_function(step: ca.Function, flatmap, C: int, dt: float, fb,
     loop = step.mapaccum("steps", C)
     nx = step.size1_in(0)
     x = ca.MX.sym("x", nx)
-    c = ca.MX.sym("c", 3 * n_out)
+    z = ca.MX.sym("z", 3 * n_out + 3 * nR)
     coef = ca.MX.sym("coef", flatmap.symbolic_inputs())
     nm = cmap.size1_out(1)
     floor = ca.MX.sym("floor", nm)
@@ -189,25 +194,38 @@ def feedback_block_function(step: ca.Function, flatmap, C: int, dt: float, fb,
     e = yd - ym
     kiv = ca.DM(np.tile(np.asarray(fb.ki, float), n_out))
     nom = refs[:, 0]
+    c = z[:3 * n_out]
+    zeros = ca.MX.zeros(3 * n_out, 1)
     if mode == "integral":
+        d_prev = z[3 * n_out:]
         rate = kiv * realizable_function(flatmap, fb.amplification)(coef, e)
         rate, _ = _scale_to(rate, n_out, fb.rate_limit)
         c1, clipped = _scale_to(c + T * rate, n_out, fb.max_correction)
-        rate = ca.if_else(clipped, ca.MX.zeros(3 * n_out, 1), rate)
-        v1, m1 = cmap(coef, c1, rate)
-        c2 = fb.shrink * c
-        v2, m2 = cmap(coef, c2, ca.MX.zeros(3 * n_out, 1))
-        ok1 = ca.mmin(m1 - floor) >= 0
-        ok2 = ca.mmin(m2 - floor) >= 0
-        zero_v = _nominal_values(nom, nR)
-        val = ca.if_else(ok1, v1, ca.if_else(ok2, v2, zero_v))
-        c_acc = ca.if_else(ok1, c1, ca.if_else(ok2, c2, ca.MX.zeros(3 * n_out, 1)))
-        status = ca.if_else(ok1, 0, ca.if_else(ok2, 1, 2))
+        rate = ca.if_else(clipped, zeros, rate)
+        d_big = ca.mmax(ca.vertcat(*[ca.norm_2(d_prev[3 * j:3 * j + 3]) for j in range(nR)]))
+        beta = ca.fmax(fb.shrink, 1.0 - fb.robot_rate_limit * T / (d_big + 1e-300))
+        cands = [(c1, rate, True), (c, zeros, True), (beta * c, zeros, False)]
+        val, c_acc, d_acc, status = _nominal_values(nom, nR), zeros, ca.MX.zeros(3 * nR, 1), 3
+        for i in reversed(range(len(cands))):         # the first acceptable one wins
+            ci, ri, step_checked = cands[i]
+            vi, mi = cmap(coef, ci, ri)
+            di = _offsets(vi, nom, nR)
+            ok = ca.mmin(mi - floor) >= 0
+            if step_checked:   # robot references move at most robot_rate_limit
+                jump = ca.mmax(ca.vertcat(*[ca.norm_2(di[3 * j:3 * j + 3] - d_prev[3 * j:3 * j + 3])
+                                            for j in range(nR)]))
+                ok = ca.logic_and(ok, jump <= fb.robot_rate_limit * T * (1 + 1e-9) + 1e-12)
+            val = ca.if_else(ok, vi, val)
+            c_acc = ca.if_else(ok, ci, c_acc)
+            d_acc = ca.if_else(ok, di, d_acc)
+            status = ca.if_else(ok, i, status)
     else:
         rate = kiv * e
         c_acc = c + T * rate
         val, _ = cmap(coef, c_acc, rate)
+        d_acc = _offsets(val, nom, nR)
         status = ca.MX(0)
+    z_next = ca.vertcat(c_acc, d_acc)
     d_parts, dv_parts = [], []
     for j in range(nR):
         vj, rj = val[15 * j:15 * (j + 1)], nom[REF_SIZE * j:REF_SIZE * (j + 1)]
@@ -220,11 +238,17 @@ def feedback_block_function(step: ca.Function, flatmap, C: int, dt: float, fb,
     refs_c = refs + ca.repmat(delta, 1, C) + ca.mtimes(dvel, tau)
     Xb, Yb = loop(x, refs_c, nz, wd, ca.repmat(th, 1, C))
     cmd = ca.vertcat(*[refs_c[REF_SIZE * j:REF_SIZE * j + 3, :] for j in range(nR)])
-    return ca.Function("feedback_block", [x, c, coef, floor, refs, nz, wd, onz, th],
-                       [Xb[:, C - 1], c_acc, Xb, Yb, cmd, c_acc, status],
-                       ["x", "c", "coef", "floor", "refs", "noise", "wind", "out_noise",
+    return ca.Function("feedback_block", [x, z, coef, floor, refs, nz, wd, onz, th],
+                       [Xb[:, C - 1], z_next, Xb, Yb, cmd, c_acc, status],
+                       ["x", "z", "coef", "floor", "refs", "noise", "wind", "out_noise",
                         "theta"],
-                       ["x_next", "c_next", "states", "y", "cmd", "correction", "status"])
+                       ["x_next", "z_next", "states", "y", "cmd", "correction", "status"])
+
+
+def _offsets(val, nom, nR):
+    """(3 nR) robot reference positions of the corrected map's values minus the nominal."""
+    return ca.vertcat(*[val[15 * j:15 * j + 3] - nom[REF_SIZE * j:REF_SIZE * j + 3]
+                        for j in range(nR)])
 
 
 def _nominal_values(nom, nR):
@@ -238,21 +262,21 @@ def _nominal_values(nom, nR):
 
 def feedback_chunk_function(step, flatmap, C: int, B: int, dt: float, fb,
                             limits: GuardLimits) -> ca.Function:
-    """B feedback periods in one Function: (x, c, coef (nc x B), floor (m x B), refs, noise,
+    """B feedback periods in one Function: (x, z, coef (nc x B), floor (m x B), refs, noise,
     wind (one column per step, B C), out_noise (3 n_out x B), theta) -> (x after each period,
-    c after each period, states, y, cmd (per step), correction, status (per period))."""
+    z after each period, states, y, cmd (per step), correction, status (per period))."""
     block = feedback_block_function(step, flatmap, C, dt, fb, limits)
     acc = block.mapaccum("feedback_loop", B, 2)
     ins = [ca.MX.sym(block.name_in(i), block.size1_in(i), block.size2_in(i) * B)
            for i in range(2, 8)]
     x = ca.MX.sym("x", block.size1_in(0))
-    c = ca.MX.sym("c", block.size1_in(1))
+    z = ca.MX.sym("z", block.size1_in(1))
     th = ca.MX.sym("theta", block.size1_in(8))
-    outs = acc(x, c, *ins, ca.repmat(th, 1, B))
-    return ca.Function("feedback_chunk", [x, c, *ins, th], list(outs),
-                       ["x", "c", "coef", "floor", "refs", "noise", "wind", "out_noise",
+    outs = acc(x, z, *ins, ca.repmat(th, 1, B))
+    return ca.Function("feedback_chunk", [x, z, *ins, th], list(outs),
+                       ["x", "z", "coef", "floor", "refs", "noise", "wind", "out_noise",
                         "theta"],
-                       ["x_next", "c_next", "states", "y", "cmd", "correction", "status"])
+                       ["x_next", "z_next", "states", "y", "cmd", "correction", "status"])
 
 
 class FeedbackChunks:
@@ -267,12 +291,11 @@ class FeedbackChunks:
     chunk : s of simulated time per compiled call; fb : :class:`~.options.Feedback`.
     limits : :class:`~.guard.GuardLimits`.
     out_noise_std : m, noise of the measured outputs; rng : numpy Generator (drawn here).
-    c0 : (3 n_out,) the correction at t0 (default zero).
     """
 
     def __init__(self, make_step, spec: str, reference, t0: float, K: int, dt: float,
                  chunk: float, fb, limits: GuardLimits, out_noise_std: float, rng,
-                 compile=None, c0=None):
+                 compile=None):
         from .codegen import compiled_function, describe
         fm = reference.flatmap
         C = int(round(1.0 / (fb.rate * dt)))
@@ -282,7 +305,8 @@ class FeedbackChunks:
         B = max(1, int(round(chunk / (C * dt))))
         self.C, self.B, self.steps = C, B, B * C
         self.n_out = len(fm.outputs)
-        fspec = describe(spec, fm.system, fm.outputs, C, B, dt, fb, limits)
+        code = {k: v for k, v in fb.to_dict().items() if k not in ("start", "settle")}
+        fspec = describe(spec, fm.system, fm.outputs, C, B, dt, code, limits)
         self.run = compiled_function(
             "feedback_chunk",
             lambda: feedback_chunk_function(make_step(), fm, C, B, dt, fb, limits), fspec,
@@ -297,9 +321,9 @@ class FeedbackChunks:
             nominal = margins_sampled(fm.evaluate(pd_fb, yd_fb), fm.system, limits)
         self.floor = np.ascontiguousarray(np.minimum(np.nan_to_num(nominal, nan=0.0), 0.0))
         self.out_noise = rng.standard_normal((len(fb_idx), self.n_out * 3)) * out_noise_std
-        self.c = np.zeros(3 * self.n_out) if c0 is None else np.array(c0, float)
+        self.z = np.zeros(3 * self.n_out + 3 * self.nR)
         self._xacc = np.zeros((B, self.nx))
-        self._cacc = np.zeros((B, 3 * self.n_out))
+        self._zacc = np.zeros((B, self.z.size))
 
     def allocate(self, Kp: int) -> list:
         """[robot position commands (Kp+1, 3 nR), corrections (blocks, 3 n_out),
@@ -313,12 +337,12 @@ class FeedbackChunks:
         b0, B, steps = k // self.C, self.B, self.steps
         refs, noise, wind = ins
         cmd, corr, status = extra
-        runner([X[k], self.c, self.coef[b0:b0 + B], self.floor[b0:b0 + B],
+        runner([X[k], self.z, self.coef[b0:b0 + B], self.floor[b0:b0 + B],
                 refs[k:k + steps], noise[k:k + steps], wind[k:k + steps],
                 self.out_noise[b0:b0 + B], *const],
-               [self._xacc, self._cacc, X[k + 1:k + 1 + steps], Y[k:k + steps],
+               [self._xacc, self._zacc, X[k + 1:k + 1 + steps], Y[k:k + steps],
                 cmd[k:k + steps], corr[b0:b0 + B], status[b0:b0 + B]])
-        self.c = self._cacc[-1].copy()
+        self.z = self._zacc[-1].copy()
 
     def commands(self, extra: list, K: int):
         """(robot position commands (K+1, nR, 3), corrections (K+1, n_out, 3)) per instant."""

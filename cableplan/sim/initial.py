@@ -53,9 +53,25 @@ def _expm(v):
     return np.eye(3) + math.sin(a) / a * K + (1 - math.cos(a)) / a ** 2 * (K @ K)
 
 
+_GRID: dict = {}
+
+
 def sample_grid(reference, t: np.ndarray, duration: float) -> dict:
     """``reference.sample(t)`` (t increasing), evaluated once for the instants before 0 and
-    after the plan's end (where the protocol says the reference is at rest) and broadcast."""
+    after the plan's end (where the protocol says the reference is at rest) and broadcast.
+
+    The last grid of the last reference is kept (a Monte-Carlo worker flies one plan many
+    times); the caller must not modify the arrays returned."""
+    key = (t.size, float(t[0]), float(t[-1]), float(duration))
+    if _GRID.get("reference") is reference and _GRID.get("key") == key:
+        return _GRID["S"]
+    S = _sample_grid(reference, t, duration)
+    _GRID.clear()
+    _GRID.update(reference=reference, key=key, S=S)
+    return S
+
+
+def _sample_grid(reference, t: np.ndarray, duration: float) -> dict:
     before, after = t < 0, t > duration
     if not before.any() and not after.any():
         return reference.sample(t)

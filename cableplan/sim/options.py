@@ -146,6 +146,8 @@ class Feedback:
     amplification : robot motion per unit of output motion above which a direction of the
         outputs is not integrated (``integral``; the chain's spacing direction needs ~100).
     shrink : factor applied per update to a correction the guard rejects (``integral``).
+    robot_rate_limit : m/s, largest speed of a robot reference relative to the plan that the
+        guard lets a correction cause (``integral``).
     tension_min, separation_min : N, m; the guard's limits (None: the plan's constraints, else
         1 mN and 0.1 m); thrust and tilt limits are the planning robots'.
     start : ``'hover'`` (before t = 0 the robots hover at the plan's start for ``settle`` s
@@ -163,6 +165,7 @@ class Feedback:
     max_correction: float = 0.5
     amplification: float = 4.0
     shrink: float = 0.9
+    robot_rate_limit: float = 0.25
     tension_min: float | None = None
     separation_min: float | None = None
     start: str | None = None
@@ -175,7 +178,7 @@ class Feedback:
         if np.any(ki < 0) or not np.all(np.isfinite(ki)):
             raise ValueError("ki must be >= 0")
         object.__setattr__(self, "ki", tuple(float(v) for v in ki))
-        for k in ("rate", "rate_limit", "max_correction", "amplification"):
+        for k in ("rate", "rate_limit", "max_correction", "amplification", "robot_rate_limit"):
             if not float(getattr(self, k)) > 0:
                 raise ValueError(f"feedback {k} must be > 0")
         if not 0 <= self.shrink < 1:
