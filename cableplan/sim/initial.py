@@ -12,7 +12,8 @@ from ..errors import ProblemError
 from ..model import CableSystem
 from .control import REF_SIZE
 
-__all__ = ["sample_grid", "robot_refs", "initial_state", "same_cable", "check_true_system"]
+__all__ = ["sample_grid", "reference_grid", "robot_refs", "initial_state", "same_cable",
+           "check_true_system"]
 
 
 def same_cable(a: CableSystem, b: CableSystem) -> bool:
@@ -58,23 +59,50 @@ _GRID: dict = {}
 
 def sample_grid(reference, t: np.ndarray, duration: float) -> dict:
     """``reference.sample(t)`` (t increasing), evaluated once for the instants before 0 and
-    after the plan's end (where the protocol says the reference is at rest) and broadcast.
+    after the plan's end (where the protocol says the reference is at rest) and broadcast."""
+    S, src = _compact(reference, t, duration)
+    out = _expand(S, src)
+    out["t"] = t
+    return out
 
-    The last grid of the last reference is kept (a Monte-Carlo worker flies one plan many
-    times); the caller must not modify the arrays returned."""
-    key = (t.size, float(t[0]), float(t[-1]), float(duration))
+
+def reference_grid(reference, t: np.ndarray, duration: float, planning: CableSystem):
+    """(ref_nom (K+1, nR, REF_SIZE) controller references, y_ref (K+1, n_out, 3) planned
+    outputs, robot_ref (K+1, nR, 3) planned robot positions, S0: the sampled reference at
+    t[0] as a one-instant sample) on the grid ``t``.
+
+    The reference is sampled once per distinct instant (once before 0 and after the end,
+    where it is at rest) and the controllers' references built on those samples before
+    being spread on the grid.  The last grid of the last reference is kept (a Monte-Carlo
+    worker flies one plan many times); the caller must not modify the arrays returned."""
+    key = (t.size, float(t[0]), float(t[-1]), float(duration), id(planning))
     if _GRID.get("reference") is reference and _GRID.get("key") == key:
-        return _GRID["S"]
-    S = _sample_grid(reference, t, duration)
+        return _GRID["value"]
+    S, src = _compact(reference, t, duration)
+    outs = [q - 1 for q in reference.flatmap.outputs]
+    rob = [r.point - 1 for r in planning.robots]
+    value = (robot_refs(S, planning)[src], S["p"][:, outs][src], S["p"][:, rob][src],
+             _expand(S, src[:1]))
     _GRID.clear()
-    _GRID.update(reference=reference, key=key, S=S)
-    return S
+    _GRID.update(reference=reference, key=key, value=value, planning=planning)
+    return value
 
 
-def _sample_grid(reference, t: np.ndarray, duration: float) -> dict:
+def _expand(S, src):
+    def expand(v):
+        if isinstance(v, dict):
+            return {k: expand(x) for k, x in v.items()}
+        if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == S["p"].shape[0]:
+            return v[src]
+        return v
+    return expand(S)
+
+
+def _compact(reference, t: np.ndarray, duration: float):
+    """(sample at the distinct instants, index of each grid instant in it)."""
     before, after = t < 0, t > duration
     if not before.any() and not after.any():
-        return reference.sample(t)
+        return reference.sample(t), np.arange(t.size)
     inside = ~before & ~after
     ts = np.concatenate([[0.0] if before.any() else [], t[inside],
                          [t[after][0]] if after.any() else []])
@@ -83,17 +111,7 @@ def _sample_grid(reference, t: np.ndarray, duration: float) -> dict:
     # row of ts for each instant: 0 before the start, then one each, the last after the end
     src = np.clip(np.arange(t.size) - int(before.sum()) + b, 0, ts.size - 1)
     src[before] = 0
-
-    def expand(v):
-        if isinstance(v, dict):
-            return {k: expand(x) for k, x in v.items()}
-        if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == ts.size:
-            return v[src]
-        return v
-
-    out = expand(S)
-    out["t"] = t
-    return out
+    return S, src
 
 
 def robot_refs(S: dict, system: CableSystem) -> np.ndarray:

@@ -41,6 +41,8 @@ class Wind:
     def forces(self, steps: int, dt: float, system: CableSystem, rng) -> np.ndarray:
         """(steps, n, 3) force on every point, held over each step."""
         n = system.n
+        if self.gust_std == 0 and not any(self.mean):
+            return np.zeros((steps, n, 3))
         g = np.zeros((steps, 3))
         if self.gust_std > 0:
             a = math.exp(-dt / self.gust_tau)

@@ -52,7 +52,8 @@ from .codegen import describe
 from .feedback import FeedbackChunks, map_function, taylor_matrix
 from .firmware import ATTITUDE_RATE_HZ, FirmwareGains
 from .guard import guard_limits
-from .initial import check_true_system, initial_state, robot_refs, same_cable, sample_grid
+from .initial import (check_true_system, initial_state, reference_grid, robot_refs,
+                      same_cable, sample_grid)
 from .loop import (NOISE_SIZE, OUT_SIZE, Progress, closed_loop_function, nominal_chunk,
                    plant_spec, run_loop)
 from .onboard import hover_integrals, onboard_chunk
@@ -151,15 +152,13 @@ def simulate(reference, true_system: CableSystem | None = None, feedback: str | 
     names = tuple(r.name for r in true.robots)
 
     # -- nominal reference on the whole grid, once; the start state ---------------------------
-    S = sample_grid(reference, t, duration)
-    ref_nom = robot_refs(S, planning)                      # (K+1, nR, 16)
-    y_ref = S["p"][:, [q - 1 for q in fm.outputs]].copy()  # (K+1, n_out, 3)
-    robot_ref = S["p"][:, [r.point - 1 for r in planning.robots]].copy()
+    # ref_nom (K+1, nR, 16), y_ref (K+1, n_out, 3), robot_ref (K+1, nR, 3), S0: t[0] (shared)
+    ref_nom, y_ref, robot_ref, S0 = reference_grid(reference, t, duration, planning)
     dyn = Dynamics(true, motor_tau, slack=slack)
     theta = dyn.cable_values()
     L = dyn.layout
     limits_g = guard_limits(reference, fb.tension_min, fb.separation_min) if fb else None
-    x0, start_note = initial_state(dyn, planning, S, ie)
+    x0, start_note = initial_state(dyn, planning, S0, ie)
 
     # -- disturbances, drawn up front (reproducible) ----------------------------------------
     wind_f = wind.forces(K, h, true, rng).reshape(K, 3 * n)
@@ -255,7 +254,7 @@ def simulate(reference, true_system: CableSystem | None = None, feedback: str | 
     res = SimResult(
         t=t[sl], P=st["P"], V=st["V"], R=st["R"], W=st["W"], thrust=thrust, torque=torque,
         thrust_cmd_unsat=Yr[..., 4].copy(), tension=tension, outputs=tuple(fm.outputs),
-        y_ref=y_ref[sl], robot_ref=robot_ref[sl], robot_cmd=robot_cmd[sl],
+        y_ref=y_ref[sl].copy(), robot_ref=robot_ref[sl].copy(), robot_cmd=robot_cmd[sl],
         correction=correction[sl], system=true, planning_system=planning, robot_names=names,
         duration=duration, diverged=diverged, reason=out.divergence,
         t_diverged=float(t[K_eff]) if diverged else None,
