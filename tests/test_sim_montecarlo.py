@@ -170,3 +170,26 @@ def test_cli_montecarlo_unknown_scheduler_is_one_line(plan_dir, capsys):
                "tcp://127.0.0.1:9"])
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "--scheduler" in err[0]
+
+
+def test_montecarlo_with_fullstate_setpoints(tmp_path):
+    """Samples flown through the firmware's controller on the exported robots/NAME.csv
+    streams: each row equals simulate() with the same stream on the sampled cable."""
+    from cableplan.export.writer import render_exports, write_files
+    from cableplan.sim.setpoints import setpoint_source
+    d, _ = _make_plan_dir(tmp_path, duration=2.0, dx=0.4)
+    plan = load_plan(d)
+    files, _ = render_exports(plan, rate=100.0, formats=("csv",))
+    write_files(d, files)
+    _, ranges = parse_spread("mass=0.2,stiffness=0.2")
+    spec = MonteCarloSpec(ranges=ranges, seed=4, sim={"t_end": 2.0},
+                          setpoints={"mode": "fullstate", "accel": None, "latency": 0.01})
+    rows = run_local(plan_payload(d, True), spec, 2, workers=1)
+    names = [r.name for r in plan.system.robots]
+    src = setpoint_source("fullstate", d, names, latency=0.01)
+    for r in rows:
+        seed, f = sample_factors(plan.system, ranges, 4, r["sample"])
+        s = simulate(plan, true_system=sample_cable(plan.system, f), seed=seed, t_end=2.0,
+                     setpoints=src).summary
+        assert s["setpoints"] == "fullstate"
+        assert s["output_rms_m"] == r["output_rms_m"] and not r["diverged"]

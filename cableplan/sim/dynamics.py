@@ -14,8 +14,10 @@ Equations
       m_bar_i a_i = F_i - F_{i-1} - c_i v_i - m_bar_i g e3 + f_j R_j e3 + w_i
 
   with the springs of eq. (1) (``F_i`` the force of segment i on point i, the anchor segment
-  included for class (a)), viscous damping ``c_i`` on every point, the thrust ``f_j R_j e3`` of
-  the robot holding the point and an external (wind) force ``w_i``;
+  included for class (a); with ``slack=True``, the default, a segment shorter than its rest
+  length carries no force: the true cable cannot push), viscous damping ``c_i`` on every
+  point, the thrust ``f_j R_j e3`` of the robot holding the point and an external (wind)
+  force ``w_i``;
 * attitude (eqs. 2b, 2c)::  ``J W' = M - W x J W``,  ``R' = R hat(W)`` (W in the body frame);
 * motor lag (optional, time constant tau)::  ``f' = (f_cmd - f) / tau``, same for the torque.
 

@@ -7,34 +7,42 @@ another cable), each robot tracking its flatness-map reference with the geometri
 
 Timing: the controller runs at every integration step ``dt`` (default 1 ms, zero-order hold;
 ``substeps`` integration steps per control step are possible).  The nominal reference is
-evaluated once on the whole control grid.  The closed loop (controller + integrator) is one
-CasADi function accumulated over chunks of steps, so Python runs once per chunk.
+sampled once per distinct instant and spread on the control grid.  The closed loop
+(controller + integrator, with the output feedback when asked) is one CasADi function
+accumulated over chunks of steps, generated to C and compiled once (:mod:`.codegen`; the true
+cable's numbers are an input), so Python runs once per chunk.
 
-Cable-output feedback (paper, *Cable Manipulation Control*), ``feedback='integral'``: every
-1/``feedback_rate`` s (100 Hz) the measured flat outputs y_m are compared with the plan,
-``e = y_d - y_m``, the output references are corrected to ``y_d + K_I int e dt`` (first
-derivative corrected by ``K_I e``; higher ones unchanged, as the correction is a slowly varying
-integral) and pushed through the planning model's exact flatness map to get new robot references
-(position, velocity, thrust vector, body rate, angular acceleration).  Between two updates the
-robots follow the nominal reference plus the correction's effect, extrapolated linearly in
-position.  Beware the chain's sensitivity (DESIGN): a correction of the outputs' *spacing* by a
-fraction of a millimetre moves the robots by centimetres (the mismatch case below brings them
-from 0.39 m to 0.31 m apart); ``min_robot_separation_m`` in the summary shows it.
+The true side: a segment shorter than its rest length carries no force (``slack=True``: a
+real cable cannot push); the summary gives the slack time per segment.  The planner and
+``Plan.check()`` keep their tension_min.
 
-Measured (tests/test_sim_closed_loop.py, c1 Table I cable, 1.5 m in 6 s): nominal output RMS
-1e-6 m; with noise, light gusts, 20 ms motor lag and a 5 mm initial offset ~3 mm (the
-light cable is wind-sensitive: 0.05 mN gusts per point alone give ~4 mm); with a cable
-28 % softer and 30 % heavier than planned (6 s move + 20 s hover) open loop 48 mm, integral
-feedback 14.6 mm (move alone 46 -> 29 mm, final 49 -> 0.3 mm).  Speed (scripts/bench_sim.py):
-~25-30x real time on one loaded core, ~35 us per 1 ms step.
+Cable-output feedback (paper, *Cable Manipulation Control*; :mod:`.feedback`): every
+1/``feedback_rate`` s (100 Hz) the measured flat outputs are compared with the plan and a
+correction of the output references is integrated and pushed through the planning model's
+exact flatness map.  ``'integral'`` (default) integrates only the directions the chain
+realizes with bounded robot motion, rate-limited and bounded, every corrected reference
+guarded (tensions, thrust, tilt, separation, robot reference speed), and by default starts
+settled after a simulated hover at the start; ``'integral-literal'`` is the paper's equation
+(the integral added at the next point of the propagation); ``'integral-outputs'`` corrects each
+output on its own (the spacing too: a fraction of a millimetre of spacing costs centimetres
+of robot motion; it crashed the robots in the issue's case).
+
+Measured (tests/test_sim_closed_loop.py, tests/test_sim_feedback.py, c1 Table I cable):
+nominal output RMS 1e-6 m; with noise, light gusts, 20 ms motor lag and a 5 mm initial offset
+~3 mm; a 20 s move on a cable with rest lengths x1.05, stiffness x0.7, masses x1.3: open loop
+69 mm, ``'integral'`` 4.8 mm (24.4 mm when switched on at t = 0), ``'integral-outputs'``
+diverges at 0.7 s (results/feedback_closed_loop.md).  Speed (scripts/bench_sim.py): 110-170x
+real time per loaded core for a single run, ~270x for a Monte-Carlo sample (4-7 us per 1 ms
+step).
 
 Divergence (NaN, a robot below the floor, a segment collapsed to less than ``collapse_ratio`` of
 its rest length or torn beyond ``stretch_ratio``, a robot upside down, a robot more than
 ``max_error`` m from its reference) stops the run; the result says so (``diverged``, ``reason``).
 
-Layout: :mod:`.options` (Wind, Noise, InitialError, Limits), :mod:`.initial` (the reference on
-the grid, the start state), :mod:`.loop` (the compiled step and the chunked loop),
-:mod:`.feedback` (the output feedback's period), :mod:`.divergence`, :mod:`.result`
+Layout: :mod:`.options` (Wind, Noise, InitialError, Limits, Feedback), :mod:`.initial` (the
+reference on the grid, the start state), :mod:`.loop` (the compiled step and the chunked
+loop), :mod:`.codegen` (compiled to C, cached), :mod:`.feedback` (the output feedback's
+period) and :mod:`.guard` (its feasibility margins), :mod:`.divergence`, :mod:`.result`
 (SimResult, the summary).  This module wires them together.
 """
 from __future__ import annotations
