@@ -283,3 +283,31 @@ def test_cli_feedback_flags(tmp_path):
     with pytest.raises(ProblemError) as ei:
         _run_cli(["simulate", str(d), "--feedback-start", "zero", "--quiet"])
     assert ei.value.key.startswith("--feedback-start")
+
+
+def test_feedback_on_the_fullstate_stream(tmp_path):
+    """The paper's set-up: the corrected references streamed with cmdFullState (100 Hz,
+    int16 packets, 20 ms latency) to the firmware's controller.  On the issue's cable the
+    well-posed feedback cuts the error as in plan mode; poly cannot be corrected (error)."""
+    from cableplan.export.writer import render_exports, write_files
+    from cableplan.plan import load_plan
+    from cableplan.sim.setpoints import setpoint_source
+    from test_sim_output import _make_plan_dir
+    d, _ = _make_plan_dir(tmp_path, duration=6.0, dx=1.0)
+    plan = load_plan(d)
+    files, _ = render_exports(plan, rate=100.0, formats=("csv", "crazyswarm"))
+    write_files(d, files)
+    s = plan.system
+    true = s.with_cable(stiffness=s.stiffness * 0.7, masses=s.masses * 1.3,
+                        rest_lengths=s.rest_lengths * 1.05)
+    src = setpoint_source("fullstate", d, [r.name for r in s.robots], latency=0.02)
+    so = simulate(plan, true_system=true, setpoints=src, t_end=8.0).summary
+    sc = simulate(plan, true_system=true, setpoints=src, t_end=8.0,
+                  feedback="integral").summary
+    assert sc["setpoints"] == "fullstate" and sc["settings"]["feedback"] == "integral"
+    assert not so["diverged"] and not sc["diverged"]
+    assert sc["output_rms_m"] <= 0.3 * so["output_rms_m"], (sc["output_rms_m"],
+                                                            so["output_rms_m"])
+    poly = setpoint_source("poly", d, [r.name for r in s.robots])
+    with pytest.raises(ValueError, match="fullstate"):
+        simulate(plan, setpoints=poly, t_end=1.0, feedback="integral")

@@ -149,9 +149,11 @@ def _onboard_options(args, plan):
                 raise ProblemError(flag, "--setpoints fullstate or poly (it sets what the "
                                    "onboard controller gets)")
         return None, None
-    if args.feedback != "none":
-        raise ProblemError("--feedback", "none with --setpoints fullstate|poly (the output "
-                           "feedback recomputes the plan's references)", args.feedback)
+    if args.feedback != "none" and (args.setpoints == "poly" or args.accel == "kinematic"):
+        raise ProblemError("--feedback", "none with --setpoints poly or --accel kinematic "
+                           "(the output feedback corrects the cmdFullState stream's position, "
+                           "velocity and ax_cmd; an uploaded trajectory cannot be corrected)",
+                           args.feedback)
     names = [r.name for r in plan.system.robots]
     source = setpoint_source(args.setpoints, args.dir, names, accel=args.accel or "cmd",
                              latency=latency or 0.0)

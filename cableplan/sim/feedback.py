@@ -49,6 +49,7 @@ import numpy as np
 
 from ..jets import Jet
 from .control import REF_SIZE
+from .firmware import SETPOINT_SIZE
 from .guard import GuardLimits, margins_jets, margins_sampled
 from .loop import NOISE_SIZE
 
@@ -158,16 +159,23 @@ def _scale_to(v, n_out, bound):
 
 
 def feedback_block_function(step: ca.Function, flatmap, C: int, dt: float, fb,
-                            limits: GuardLimits) -> ca.Function:
+                            limits: GuardLimits, stream_masses=None) -> ca.Function:
     """One output-feedback period: measure, integrate, guard, map, then C control steps.
 
     Inputs: x, z (the feedback's state: correction c (3 n_out, m) then the robot reference
     offsets from the nominal d (3 nR, m)), coef (nominal Taylor coefficients at the period's
-    start), floor (the guard's margin floors, min(0, nominal margins)), refs (16 nR x C
-    nominal robot references), noise (12 nR x C), wind (3n x C), out_noise (3 n_out), theta
-    (the true cable's numbers).  Outputs: x_next, z_next, states (nx x C), controller outputs
-    (5 nR x C), robot position commands (3 nR x C), correction (3 n_out), status (index in
-    :data:`STATUS`).
+    start), floor (the guard's margin floors, min(0, nominal margins)), nom (16 nR, the
+    plan's robot references at the period's start), refs (what each step's controllers get,
+    nominal: 16 nR x C references, or with ``stream_masses`` 14 nR x C onboard setpoints),
+    noise (12 nR x C), wind (3n x C), out_noise (3 n_out), theta (the true cable's numbers).
+    Outputs: x_next, z_next, states (nx x C), controller outputs (5 nR x C), robot position
+    commands (3 nR x C), correction (3 n_out), status (index in :data:`STATUS`).
+
+    ``stream_masses`` (nR,) kg: the step is the onboard one
+    (:func:`~cableplan.sim.onboard.onboard_step_function`) flying the ``cmdFullState`` stream
+    of ``robots/NAME.csv``; the correction is added to each packet's position, velocity and
+    acceleration setpoint (``a_cmd`` changed by the corrected thrust vector's change over the
+    export's mass, as ``ax_cmd`` is defined), unquantized and without the radio latency.
     """
     s = flatmap.system
     K = flatmap.order
@@ -182,7 +190,9 @@ def feedback_block_function(step: ca.Function, flatmap, C: int, dt: float, fb,
     coef = ca.MX.sym("coef", flatmap.symbolic_inputs())
     nm = cmap.size1_out(1)
     floor = ca.MX.sym("floor", nm)
-    refs = ca.MX.sym("refs", REF_SIZE * nR, C)
+    nom = ca.MX.sym("nom", REF_SIZE * nR)
+    size = REF_SIZE if stream_masses is None else SETPOINT_SIZE
+    refs = ca.MX.sym("refs", size * nR, C)
     nz = ca.MX.sym("noise", NOISE_SIZE * nR, C)
     wd = ca.MX.sym("wind", 3 * s.n, C)
     onz = ca.MX.sym("out_noise", 3 * n_out)
@@ -193,7 +203,6 @@ def feedback_block_function(step: ca.Function, flatmap, C: int, dt: float, fb,
     yd = ca.vertcat(*[coef[a * stride:a * stride + 3] for a in range(n_out)])
     e = yd - ym
     kiv = ca.DM(np.tile(np.asarray(fb.ki, float), n_out))
-    nom = refs[:, 0]
     c = z[:3 * n_out]
     zeros = ca.MX.zeros(3 * n_out, 1)
     if mode == "integral":
@@ -229,19 +238,22 @@ def feedback_block_function(step: ca.Function, flatmap, C: int, dt: float, fb,
     d_parts, dv_parts = [], []
     for j in range(nR):
         vj, rj = val[15 * j:15 * (j + 1)], nom[REF_SIZE * j:REF_SIZE * (j + 1)]
-        d_parts += [vj[0:3] - rj[0:3], vj[3:6] - rj[3:6], vj[6:9] - rj[6:9], ca.MX(1, 1),
-                    vj[9:12] - rj[10:13], vj[12:15] - rj[13:16]]
-        dv_parts += [vj[3:6] - rj[3:6], ca.MX.zeros(REF_SIZE - 3, 1)]
+        dp, dv, df = vj[0:3] - rj[0:3], vj[3:6] - rj[3:6], vj[6:9] - rj[6:9]
+        if stream_masses is None:
+            d_parts += [dp, dv, df, ca.MX(1, 1), vj[9:12] - rj[10:13], vj[12:15] - rj[13:16]]
+        else:       # position, velocity, acceleration setpoint; jerk, yaw, yaw rate as sent
+            d_parts += [dp, dv, df / float(stream_masses[j]), ca.MX.zeros(5, 1)]
+        dv_parts += [dv, ca.MX.zeros(size - 3, 1)]
     delta = ca.vertcat(*d_parts)
     dvel = ca.vertcat(*dv_parts)
     tau = ca.DM(np.arange(C) * dt).T
     refs_c = refs + ca.repmat(delta, 1, C) + ca.mtimes(dvel, tau)
     Xb, Yb = loop(x, refs_c, nz, wd, ca.repmat(th, 1, C))
-    cmd = ca.vertcat(*[refs_c[REF_SIZE * j:REF_SIZE * j + 3, :] for j in range(nR)])
-    return ca.Function("feedback_block", [x, z, coef, floor, refs, nz, wd, onz, th],
+    cmd = ca.vertcat(*[refs_c[size * j:size * j + 3, :] for j in range(nR)])
+    return ca.Function("feedback_block", [x, z, coef, floor, nom, refs, nz, wd, onz, th],
                        [Xb[:, C - 1], z_next, Xb, Yb, cmd, c_acc, status],
-                       ["x", "z", "coef", "floor", "refs", "noise", "wind", "out_noise",
-                        "theta"],
+                       ["x", "z", "coef", "floor", "nom", "refs", "noise", "wind",
+                        "out_noise", "theta"],
                        ["x_next", "z_next", "states", "y", "cmd", "correction", "status"])
 
 
@@ -261,21 +273,22 @@ def _nominal_values(nom, nR):
 
 
 def feedback_chunk_function(step, flatmap, C: int, B: int, dt: float, fb,
-                            limits: GuardLimits) -> ca.Function:
-    """B feedback periods in one Function: (x, z, coef (nc x B), floor (m x B), refs, noise,
-    wind (one column per step, B C), out_noise (3 n_out x B), theta) -> (x after each period,
-    z after each period, states, y, cmd (per step), correction, status (per period))."""
-    block = feedback_block_function(step, flatmap, C, dt, fb, limits)
+                            limits: GuardLimits, stream_masses=None) -> ca.Function:
+    """B feedback periods in one Function: (x, z, coef (nc x B), floor (m x B), nom (16 nR x
+    B), refs, noise, wind (one column per step, B C), out_noise (3 n_out x B), theta) -> (x
+    after each period, z after each period, states, y, cmd (per step), correction, status
+    (per period))."""
+    block = feedback_block_function(step, flatmap, C, dt, fb, limits, stream_masses)
     acc = block.mapaccum("feedback_loop", B, 2)
     ins = [ca.MX.sym(block.name_in(i), block.size1_in(i), block.size2_in(i) * B)
-           for i in range(2, 8)]
+           for i in range(2, 9)]
     x = ca.MX.sym("x", block.size1_in(0))
     z = ca.MX.sym("z", block.size1_in(1))
-    th = ca.MX.sym("theta", block.size1_in(8))
+    th = ca.MX.sym("theta", block.size1_in(9))
     outs = acc(x, z, *ins, ca.repmat(th, 1, B))
     return ca.Function("feedback_chunk", [x, z, *ins, th], list(outs),
-                       ["x", "z", "coef", "floor", "refs", "noise", "wind", "out_noise",
-                        "theta"],
+                       ["x", "z", "coef", "floor", "nom", "refs", "noise", "wind",
+                        "out_noise", "theta"],
                        ["x_next", "z_next", "states", "y", "cmd", "correction", "status"])
 
 
@@ -291,11 +304,14 @@ class FeedbackChunks:
     chunk : s of simulated time per compiled call; fb : :class:`~.options.Feedback`.
     limits : :class:`~.guard.GuardLimits`.
     out_noise_std : m, noise of the measured outputs; rng : numpy Generator (drawn here).
+    ref_nom : (K+1, nR, REF_SIZE) the plan's robot references on the grid.
+    stream_masses : (nR,) kg with the onboard step on the fullstate stream (see
+        :func:`feedback_block_function`), else None.
     """
 
     def __init__(self, make_step, spec: str, reference, t0: float, K: int, dt: float,
                  chunk: float, fb, limits: GuardLimits, out_noise_std: float, rng,
-                 compile=None):
+                 ref_nom: np.ndarray, compile=None, stream_masses=None):
         from .codegen import compiled_function, describe
         fm = reference.flatmap
         C = int(round(1.0 / (fb.rate * dt)))
@@ -306,15 +322,17 @@ class FeedbackChunks:
         self.C, self.B, self.steps = C, B, B * C
         self.n_out = len(fm.outputs)
         code = {k: v for k, v in fb.to_dict().items() if k not in ("start", "settle")}
-        fspec = describe(spec, fm.system, fm.outputs, C, B, dt, code, limits)
+        fspec = describe(spec, fm.system, fm.outputs, C, B, dt, code, limits, stream_masses)
         self.run = compiled_function(
             "feedback_chunk",
-            lambda: feedback_chunk_function(make_step(), fm, C, B, dt, fb, limits), fspec,
-            compile)
+            lambda: feedback_chunk_function(make_step(), fm, C, B, dt, fb, limits,
+                                            stream_masses), fspec, compile)
         self.nx = self.run.size1_in(0)
         self.nR = self.run.size1_in(4) // REF_SIZE
         self.ny = self.run.size1_out(3)
         fb_idx = np.arange(0, K + self.steps, C)      # block starts (padded past the end)
+        self.nom = np.ascontiguousarray(
+            ref_nom[np.minimum(fb_idx, K)].reshape(len(fb_idx), -1))
         pd_fb, yd_fb = reference.output_derivs(t0 + fb_idx * dt)
         self.coef = np.ascontiguousarray(taylor_matrix(fm, pd_fb, yd_fb).T)  # (blocks, nc)
         with np.errstate(all="ignore"):
@@ -338,7 +356,7 @@ class FeedbackChunks:
         refs, noise, wind = ins
         cmd, corr, status = extra
         runner([X[k], self.z, self.coef[b0:b0 + B], self.floor[b0:b0 + B],
-                refs[k:k + steps], noise[k:k + steps], wind[k:k + steps],
+                self.nom[b0:b0 + B], refs[k:k + steps], noise[k:k + steps], wind[k:k + steps],
                 self.out_noise[b0:b0 + B], *const],
                [self._xacc, self._zacc, X[k + 1:k + 1 + steps], Y[k:k + steps],
                 cmd[k:k + steps], corr[b0:b0 + B], status[b0:b0 + B]])

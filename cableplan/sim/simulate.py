@@ -64,7 +64,7 @@ from .initial import (check_true_system, initial_state, reference_grid, robot_re
                       same_cable, sample_grid)
 from .loop import (NOISE_SIZE, OUT_SIZE, Progress, closed_loop_function, nominal_chunk,
                    plant_spec, run_loop)
-from .onboard import hover_integrals, onboard_chunk
+from .onboard import hover_integrals, onboard_chunk, onboard_masses, onboard_step_function
 from .options import FEEDBACK_MODES, Feedback, InitialError, Limits, Noise, Wind, coerce
 from .result import SimResult, summarize
 
@@ -129,9 +129,12 @@ def simulate(reference, true_system: CableSystem | None = None, feedback: str | 
     if source is not None and not hasattr(source, "setpoints"):
         raise ValueError(f"setpoints must be None, 'plan' or a setpoint source, got "
                          f"{setpoints!r}")
-    if source is not None and fb is not None:
-        raise ValueError(f"feedback {fb.mode!r} needs setpoints 'plan' (the output feedback "
-                         "recomputes the plan's references)")
+    if source is not None and fb is not None and (
+            source.mode != "fullstate" or getattr(source, "accel", "cmd") != "cmd"):
+        raise ValueError(f"feedback {fb.mode!r} needs setpoints 'plan' or 'fullstate' with "
+                         "accel 'cmd' (the output feedback recomputes the streamed "
+                         "references; a trajectory uploaded for the high-level commander "
+                         "cannot be corrected)")
     dt = float(dt)
     if not dt > 0:
         raise ValueError("dt must be > 0")
@@ -175,21 +178,31 @@ def simulate(reference, true_system: CableSystem | None = None, feedback: str | 
     # -- compile the loop and run it chunk by chunk -------------------------------------------
     t_setup = time.perf_counter()
     block = None
-    if fb is not None:
+    if source is not None:
+        fw_gains = FirmwareGains() if firmware_gains is None else firmware_gains
+    if fb is not None and source is None:
         block = FeedbackChunks(
             lambda: closed_loop_function(dyn, planning, gains, dt, substeps),
             describe(plant_spec(dyn), planning, gains, dt, substeps), reference, t[0], K, dt,
-            chunk, fb, limits_g, noise.output, rng, compile)
+            chunk, fb, limits_g, noise.output, rng, ref_nom, compile)
         run, steps = block.run, block.steps
         refs = ref_nom.reshape(K + 1, -1)
+    elif fb is not None:                  # offboard feedback on the cmdFullState stream
+        masses = [float(r.mass) for r in planning.robots]
+        block = FeedbackChunks(
+            lambda: onboard_step_function(dyn, fw_gains, h, n_sub),
+            describe(plant_spec(dyn), "onboard", fw_gains, onboard_masses(true, fw_gains),
+                     h, n_sub), reference, t[0], K, h, chunk, fb, limits_g, noise.output,
+            rng, ref_nom, compile, stream_masses=masses)
+        run, steps = block.run, block.steps
     elif source is None:
         steps = max(1, int(round(chunk / dt)))
         run = nominal_chunk(dyn, planning, gains, dt, substeps, steps, compile)
         refs = ref_nom.reshape(K + 1, -1)
     else:                                 # the firmware's controller on the files' setpoints
-        fw_gains = FirmwareGains() if firmware_gains is None else firmware_gains
         steps = max(1, int(round(chunk / h)))
         run = onboard_chunk(dyn, fw_gains, h, n_sub, steps, compile=compile)
+    if source is not None:
         refs = source.setpoints(t, names).reshape(K + 1, -1)
         sp0 = refs[0].reshape(nR, -1)
         x0 = np.concatenate([x0, hover_integrals(true, fw_gains, ref_nom[0, :, 6:9],
