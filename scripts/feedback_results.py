@@ -23,7 +23,9 @@ Three experiments, each open loop against the feedback modes of ``cableplan simu
    x0.5-1.5, mass x0.7-1.5, rest length x0.95-1.05, damping x0.5-1.5 (the montecarlo
    sampler; the same N cables for every mode), on the plan of 2.
 
-Writes results/feedback_closed_loop.md and .json.
+Experiments 1 and 2 are also flown through the firmware's controller on the cmdFullState
+stream of robots/NAME.csv (100 Hz, int16 packets, 20 ms latency), open loop and with the
+feedback correcting the stream.  Writes results/feedback_closed_loop.md and .json.
 
     python scripts/feedback_results.py [--samples 60] [--workers 2] [--out results]
 """
@@ -73,6 +75,9 @@ MODES = [("open loop", None), ("integral (hover start)", {"mode": "integral"}),
          ("integral (on at t = 0)", {"mode": "integral", "start": "zero"}),
          ("integral-literal (paper)", {"mode": "integral-literal"}),
          ("integral-outputs", {"mode": "integral-outputs"})]
+#: the same through the firmware's controller on the cmdFullState stream (20 ms latency)
+STREAM = [("fullstate stream, open loop", None),
+          ("fullstate stream, integral (hover start)", {"mode": "integral"})]
 SWEEP = {"stiffness": (0.5, 1.5), "mass": (0.7, 1.5), "rest_length": (0.95, 1.05),
          "damping": (0.5, 1.5)}
 
@@ -100,12 +105,16 @@ def paper_true_cable(planning):
                                damping=planning.damping), EA
 
 
-def run_modes(plan, true):
+def run_modes(plan, true, plan_dir):
     from cableplan.sim import simulate
+    from cableplan.sim.setpoints import setpoint_source
+    src = setpoint_source("fullstate", plan_dir, [r.name for r in plan.system.robots],
+                          latency=0.02)
     out = {}
-    for name, fb in MODES:
+    for name, fb in MODES + STREAM:
         t0 = time.perf_counter()
-        r = simulate(plan, true_system=true, feedback=fb)
+        r = simulate(plan, true_system=true, feedback=fb,
+                     setpoints=src if name.startswith("fullstate") else None)
         s = r.summary
         e = np.linalg.norm(r.output_error, axis=-1)
         out[name] = {
@@ -160,12 +169,12 @@ def main(argv=None):
     (tmp / "c").mkdir()
     plan_b = solve(TEST_B, tmp / "b")
     true_b, EA = paper_true_cable(plan_b.system)
-    paper = run_modes(plan_b, true_b)
+    paper = run_modes(plan_b, true_b, tmp / "b")
     plan_c = solve(C1_20, tmp / "c")
     s = plan_c.system
     true_c = s.with_cable(rest_lengths=s.rest_lengths * 1.05, stiffness=s.stiffness * 0.7,
                           masses=s.masses * 1.3)
-    mismatch = run_modes(plan_c, true_c)
+    mismatch = run_modes(plan_c, true_c, tmp / "c")
     sw = sweep(tmp / "c", args.samples, args.workers)
     res = {"paper_test_b": paper, "paper_true_cable": {
         "masses": true_b.masses.tolist(), "rest_lengths": true_b.rest_lengths.tolist(),
@@ -190,10 +199,11 @@ def main(argv=None):
          "separation m | slack s |", "|---|---|---|---|---|---|---|---|",
          "| paper, open loop -> feedback | 0.373 -> 0.108 | 0.347 -> 0.100 | 3.45x, 3.47x "
          "| | | | |"]
-    o = paper["open loop"]["mean_error_m"]
     for name, v in paper.items():
         e = v["mean_error_m"]
-        red = ("" if name == "open loop" else
+        o = paper["fullstate stream, open loop" if name.startswith("fullstate")
+                  else "open loop"]["mean_error_m"]
+        red = ("" if "open loop" in name else
                f"{o['p3'] / e['p3']:.1f}x, {o['p4'] / e['p4']:.1f}x")
         L.append(f"| {name} | {e['p3']:.3f} | {e['p4']:.3f} | {red} | "
                  f"{_mm(v['output_rms_m'])} | {'yes: ' + v['reason'] if v['diverged'] else 'no'}"
