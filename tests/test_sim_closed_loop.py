@@ -26,7 +26,7 @@ def c1():
 @pytest.fixture(scope="module")
 def mismatch(c1):
     """The true cable: 28 % softer, 30 % heavier than the planning one; open loop vs the
-    paper's integral output feedback (K_I = 0.2), 6 s move + 20 s hover at the goal."""
+    (well-posed) integral output feedback (K_I = 0.2), 6 s move + 20 s hover at the goal."""
     c, ref = c1
     s = c.system
     true = s.with_cable(stiffness=s.stiffness * 0.72, masses=s.masses * 1.3)

@@ -148,7 +148,8 @@ def summarize(res: SimResult) -> dict:
         "feedback_guard": _guard(res),
         "simulated_s": sim_t,
         "wall_time_s": res.wall_time_s,
-        "real_time_factor": sim_t / res.wall_time_s if res.wall_time_s > 0 else None,
+        "real_time_factor": ((sim_t + res.settings.get("feedback_settle_s", 0.0))
+                             / res.wall_time_s if res.wall_time_s > 0 else None),
         "timing_s": dict(res.timing),
         "settings": res.settings,
     }

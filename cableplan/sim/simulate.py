@@ -272,12 +272,15 @@ def simulate(reference, true_system: CableSystem | None = None, feedback: str | 
                        "stiffness": true.stiffness.tolist(), "damping": true.damping.tolist()},
     }
     diverged = out.divergence is not None
+    reason = out.divergence
+    if diverged and K_eff <= k0 and k0 > 0:
+        reason += " (during the feedback's hover before the plan)"
     res = SimResult(
         t=t[sl], P=st["P"], V=st["V"], R=st["R"], W=st["W"], thrust=thrust, torque=torque,
         thrust_cmd_unsat=Yr[..., 4].copy(), tension=tension, outputs=tuple(fm.outputs),
         y_ref=y_ref[sl].copy(), robot_ref=robot_ref[sl].copy(), robot_cmd=robot_cmd[sl],
         correction=correction[sl], system=true, planning_system=planning, robot_names=names,
-        duration=duration, diverged=diverged, reason=out.divergence,
+        duration=duration, diverged=diverged, reason=reason,
         t_diverged=float(t[K_eff]) if diverged else None,
         settings=settings, wall_time_s=wall, timing=timing, slack_s=slack_s,
         guard_counts=guard)
