@@ -14,7 +14,7 @@ correction's effect, extrapolated linearly in position.  Modes (:class:`~.option
       with respect to the output positions at the nominal reference.  A direction of the
       outputs that needs robot motion ``s`` per unit (``s^2`` an eigenvalue of A; a common
       translation has s = 1) is integrated with weight ``1 / (1 + (s / a)^4)``: the common
-      translation and the spacing's direction (s ~ 1-3) fully, the spacing's *length* (c1:
+      translation fully, the spacing's direction (s ~ 1-3) mostly, the spacing's *length* (c1:
       s ~ 100, a tension the chain can only change by moving the robots a metre per
       centimetre, or not at all when the true cable is longer) not at all; ``a`` is
       ``amplification`` (4).
