@@ -141,14 +141,16 @@ def cmd_solve(args) -> int:
                    "iterations": 0, "duration_s": prob.duration, "objective": None,
                    "flat_outputs": {"points": list(prob.outputs),
                                     "yaw": [r.name for r in prob.system.robots]},
-                   "binding_limit": exc.limit, "check": {}}
+                   "binding_limit": exc.limit, "check": {}, "verdict": "infeasible",
+                   "optimal": False, "attempts": [], "proof": str(exc)}
         where = _write_failure(args, summary)
         print(f"cableplan: infeasible: {exc} (summary: {where})", file=sys.stderr)
         return EXIT_INFEASIBLE
     summary = summary_dict(plan)
     if not plan.success:
         where = _write_failure(args, summary)
-        print(f"cableplan: no feasible plan: {plan.status} (summary: {where})", file=sys.stderr)
+        print(f"cableplan: no feasible plan found ({len(summary['attempts'])} attempts): "
+              f"{plan.status} (summary: {where})", file=sys.stderr)
         return EXIT_INFEASIBLE
     files, report = render_exports(plan, rate=args.rate, formats=("csv", "crazyswarm"))
     files["plan.png"] = plan_figure_png(plan)

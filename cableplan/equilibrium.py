@@ -14,6 +14,7 @@ collision-free front end follow the equilibrium manifold.
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg import cho_factor, cho_solve
 from scipy.optimize import minimize
 
 from .errors import EquilibriumError
@@ -78,11 +79,23 @@ class Statics:
         self.sa, self.sb = np.array(a), np.array(b)
         self.k, self.l = np.array(k, float), np.array(l, float)
         self.weight = system.gravity * np.asarray(system.masses, float)
+        # the constant force on each point the springs balance: its weight (m g e3) at rest;
+        # in a moving frame, m (g e3 + a) + c v (see :meth:`solve`'s ``loads``)
+        self.loads = np.zeros((n, 3))
+        self.loads[:, 2] = self.weight
         # position in the free-variable vector of each segment end (-1: held or anchor)
         idx = -np.ones(n + 1, dtype=int)
         idx[self.free] = np.arange(self.free.size)
         self._ia = np.where(self.sa >= 0, idx[np.maximum(self.sa, 0)], -1)
         self._ib = idx[self.sb]
+        self._anchor_row = (self.anchor if self.anchor is not None else np.zeros(3))[None]
+        # incidence of the segments on the free points: grad = inc^T dE/dd
+        self._inc = np.zeros((self.sa.size, self.free.size))
+        for s, (ia_, ib_) in enumerate(zip(self._ia, self._ib)):
+            if ib_ >= 0:
+                self._inc[s, ib_] += 1.0
+            if ia_ >= 0:
+                self._inc[s, ia_] -= 1.0
         # where each segment's 3x3 block lands in the free points' Hessian (flat indices)
         m = self.free.size
         rows, signs, segs = [], [], []
@@ -101,29 +114,24 @@ class Statics:
     # -- energy ---------------------------------------------------------------------------
     def _positions(self, P):
         """(S, 3) segment vectors d_s = P[b] - P[a] (the anchor for a = -1)."""
-        A = np.where(self.sa[:, None] >= 0, P[np.maximum(self.sa, 0)],
-                     self.anchor if self.anchor is not None else 0.0)
-        return P[self.sb] - A
+        Q = np.concatenate([self._anchor_row, P])
+        return Q[self.sb + 1] - Q[self.sa + 1]
 
     def energy(self, P: np.ndarray, hessian: bool = True):
         """(E, grad (3 m,), H (3 m, 3 m) or None) over the m free points of positions P (n, 3)."""
         d = self._positions(P)
-        L = np.linalg.norm(d, axis=1)
-        E = float(self.weight[self.free] @ P[self.free, 2]) + 0.5 * float(
+        L = np.sqrt(np.einsum("ij,ij->i", d, d))
+        E = float(np.sum(self.loads[self.free] * P[self.free])) + 0.5 * float(
             self.k @ (L - self.l) ** 2)
-        m = self.free.size
         gs = (self.k * (1.0 - self.l / L))[:, None] * d  # dE/d(d_s)
-        grad = np.zeros((m, 3))
-        np.add.at(grad, self._ib[self._ib >= 0], gs[self._ib >= 0])
-        ia = self._ia >= 0
-        np.add.at(grad, self._ia[ia], -gs[ia])
-        grad[:, 2] += self.weight[self.free]
+        grad = self._inc.T @ gs + self.loads[self.free]
         if not hessian:
             return E, grad.ravel(), None
         eye = np.eye(3)
         Hd = (self.k * (1.0 - self.l / L))[:, None, None] * eye + \
             (self.k * self.l / L ** 3)[:, None, None] * d[:, :, None] * d[:, None, :]
         idx, sign, seg = self._hess_layout
+        m = self.free.size
         H = np.bincount(idx, weights=sign * Hd.reshape(-1, 9)[seg].ravel(),
                         minlength=9 * m * m)
         return E, grad.ravel(), H.reshape(3 * m, 3 * m)
@@ -138,13 +146,23 @@ class Statics:
         return out
 
     def solve(self, robot_positions: dict, guess: np.ndarray | None = None,
-              tol: float = 1e-10, max_iter: int = 60) -> np.ndarray:
+              tol: float = 1e-10, max_iter: int = 60, loads=None) -> np.ndarray:
         """Stable rest positions (n, 3) with the robots at ``robot_positions``
         ({name: (3,)}), Newton from ``guess`` (n, 3) or from a sagging line.
 
-        Raises EquilibriumError when the statics do not converge or the shape found is
-        unstable.  No tension check here (see :func:`check_tensions`).
+        ``loads`` (n, 3): the force each point's springs must balance, N (default its weight
+        ``m g e3``; the quasi-dynamic guess passes ``m (g e3 + a) + c v``, the shape that
+        moves with accelerations ``a``).  Raises EquilibriumError when the statics do not
+        converge or the shape found is unstable.  No tension check here (see
+        :func:`check_tensions`).
         """
+        if loads is not None:
+            saved = self.loads
+            self.loads = np.asarray(loads, float)
+            try:
+                return self.solve(robot_positions, guess, tol, max_iter)
+            finally:
+                self.loads = saved
         fixed = self._fixed(robot_positions)
         P = (_initial_guess(self.system, fixed) if guess is None
              else np.array(guess, float, copy=True))
@@ -152,7 +170,7 @@ class Statics:
             P[i] = p
         if self.free.size == 0:
             return P
-        scale = max(1.0, float(self.weight.max()))
+        scale = max(1.0, float(np.abs(self.loads).max()))
         ok = self._newton(P, tol * scale, max_iter)
         if not ok:  # a hard start (a far guess): scipy's trust region, then Newton again
             P = self._trust_region(P if guess is not None else
@@ -179,13 +197,14 @@ class Statics:
             shift = 0.0
             for _ in range(30):
                 try:
-                    Lc = np.linalg.cholesky(H + shift * np.eye(H.shape[0]))
+                    c = cho_factor(H + shift * np.eye(H.shape[0]) if shift else H,
+                                   check_finite=False)
                     break
                 except np.linalg.LinAlgError:
                     shift = max(2.0 * shift, 1e-6 * max(1.0, np.abs(H).max()))
             else:
                 return False
-            step = -np.linalg.solve(Lc.T, np.linalg.solve(Lc, g)).reshape(-1, 3)
+            step = -cho_solve(c, g, check_finite=False).reshape(-1, 3)
             x0 = P[free].copy()
             t, slope = 1.0, float(g @ step.ravel())
             while t > 1e-10:
@@ -221,9 +240,11 @@ class Statics:
                        options={"gtol": 1e-13, "maxiter": 2000})
         return unpack(res.x)
 
-    def along(self, robot_path: np.ndarray, guess: np.ndarray | None = None) -> np.ndarray:
+    def along(self, robot_path: np.ndarray, guess: np.ndarray | None = None,
+              loads=None) -> np.ndarray:
         """Rest shapes (N, n, 3) along robot positions ``robot_path`` (N, nR, 3), robots in
         ``system.robots`` order; each solve starts from the previous shape (continuation).
+        ``loads``: (N, n, 3) per sample (see :meth:`solve`), default the weights.
 
         A step that does not converge from the previous shape is split in two (up to 6
         times), so a coarse path still follows one branch of the equilibrium manifold.
@@ -232,23 +253,24 @@ class Statics:
         out = np.zeros((len(robot_path), self.system.n, 3))
         prev_R, prev_P = None, guess
         for i, R in enumerate(np.asarray(robot_path, float)):
+            W = None if loads is None else loads[i]
             if prev_P is None:
-                out[i] = prev_P = self.solve(dict(zip(names, R)))
+                out[i] = prev_P = self.solve(dict(zip(names, R)), loads=W)
             else:
-                out[i] = prev_P = self._continue(prev_R, prev_P, R, names, 0)
+                out[i] = prev_P = self._continue(prev_R, prev_P, R, names, 0, W)
             prev_R = R
         return out
 
-    def _continue(self, R0, P0, R1, names, depth):
+    def _continue(self, R0, P0, R1, names, depth, W=None):
         try:
             return self.solve(dict(zip(names, R1)), guess=P0 + self._shift(R0, R1, P0),
-                              max_iter=40)
+                              max_iter=40, loads=W)
         except EquilibriumError:
             if depth >= 6 or R0 is None:
                 raise
             Rm = 0.5 * (R0 + R1)
-            Pm = self._continue(R0, P0, Rm, names, depth + 1)
-            return self._continue(Rm, Pm, R1, names, depth + 1)
+            Pm = self._continue(R0, P0, Rm, names, depth + 1, W)
+            return self._continue(Rm, Pm, R1, names, depth + 1, W)
 
     def _shift(self, R0, R1, P0):
         """Predictor: move the free points with the mean displacement of the robots."""

@@ -352,7 +352,7 @@ def parse_problem(data: dict, source: str | None = None) -> Problem:
                  for k, d in (("snap", 1.0), ("time", 0.0), ("thrust", 0.0))}
     s = data.get("solver") or {}
     _keys(s, "solver", ("segments", "degree", "samples", "max_iter", "init", "dense_factor",
-                        "tol", "hessian", "expand", "compile"))
+                        "tol", "hessian", "expand", "compile", "time_limit"))
     deg = s.get("degree", "auto")
     if deg != "auto":
         deg = _int(deg, "solver.degree", lo=flatmap.order + 1)
@@ -369,7 +369,9 @@ def parse_problem(data: dict, source: str | None = None) -> Problem:
               "tol": _num(s.get("tol", 1e-8), "solver.tol", lo=0, lo_open=True),
               "hessian": s.get("hessian", "objective"),
               "expand": s.get("expand", False),
-              "compile": s.get("compile", "auto")}
+              "compile": s.get("compile", "auto"),
+              "time_limit": _num(s.get("time_limit", 120.0), "solver.time_limit", lo=0,
+                                 lo_open=True)}
     if solver["hessian"] not in ("objective", "exact"):
         raise ProblemError("solver.hessian", "objective or exact", solver["hessian"])
     if not isinstance(solver["expand"], bool):

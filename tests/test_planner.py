@@ -509,7 +509,7 @@ def test_progress_callback_survives_other_solvers(capfd):
     pl._make_solver(warm=False, exact=True)  # as the duration search and the retries do
     plan = pl.solve()
     assert plan.success and plan.info["method"] == "ipopt", plan.info["status"]
-    assert not plan.info["exact_hessian_fallback"]
+    assert len(plan.info["attempts"]) == 1  # no fallback to the exact Hessian
     pl.solve(goal={q: v + [0.05, 0, 0] for q, v in pl.rest_outputs(pl.problem.goal).items()})
     cold = pl.solve(warm=False)  # after the SQP's solver exists too
     assert cold.success and cold.info["method"] == "ipopt"

@@ -98,12 +98,30 @@ def summary_dict(plan, exports: dict | None = None) -> dict:
         "ipopt_status": info.get("ipopt_status", info.get("status")),
         "method": info.get("method"),
         "compiled_derivatives": info.get("compiled_derivatives"),
+        "verdict": info.get("verdict", "solved" if info.get("success") else "not_found"),
+        "optimal": bool(info.get("optimal", bool(info.get("success")))),
+        "attempts": [_attempt(a) for a in info.get("attempts", [])],
     }
+    if info.get("shorter_check") is not None or info.get("duration_search") is not None:
+        out["duration_search"] = {"trials": info.get("duration_search"),
+                                  "shorter_check": info.get("shorter_check")}
     for k in ("solve_time_s", "objective"):
         if not np.isfinite(out[k]):
             out[k] = None
     if exports:
         out["exports"] = exports
+    return out
+
+
+def _attempt(a: dict) -> dict:
+    """One entry of summary.json's ``attempts``: strategy, status, iterations, time_s (and
+    the dense check's violation score and binding limit when known); no NaN."""
+    out = {"strategy": str(a.get("strategy")), "status": str(a.get("status")),
+           "iterations": int(a.get("iterations", 0)), "time_s": float(a.get("time_s", 0.0))}
+    for k in ("violation", "binding", "duration_s"):
+        v = a.get(k)
+        if v is not None and not (isinstance(v, float) and not np.isfinite(v)):
+            out[k] = v
     return out
 
 

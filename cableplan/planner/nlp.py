@@ -24,6 +24,7 @@ from ..errors import EquilibriumError, InfeasibleError, ProblemError
 from ..flatness import ParametricSystem
 from ..jets import Jet
 from ..plan import Plan, dense_check
+from .callbacks import LagrangianHessian, Progress
 from .constraints import FAMILIES
 from .derivatives import ConstraintDerivatives
 from .initial_guess import ruckig_guess, straight_guess, toppra_guess
@@ -68,104 +69,6 @@ def _sparse_dm(M: np.ndarray) -> ca.DM:
                  S.data.tolist())
 
 
-class _Progress(ca.Callback):
-    """Per-iteration progress line on stderr (iteration, objective, constraint violation)."""
-
-    def __init__(self, nx, ng, np_, lbg, ubg, stream=None):
-        ca.Callback.__init__(self)
-        self.nx, self.ng, self.np_ = nx, ng, np_
-        self.lbg, self.ubg = lbg, ubg
-        self.stream = stream
-        self.it = 0
-        self.construct("progress", {})
-
-    def get_n_in(self):
-        return ca.nlpsol_n_out()
-
-    def get_n_out(self):
-        return 1
-
-    def get_name_in(self, i):
-        return ca.nlpsol_out(i)
-
-    def get_name_out(self, i):
-        return "ret"
-
-    def get_sparsity_in(self, i):
-        n = ca.nlpsol_out(i)
-        if n in ("f",):
-            return ca.Sparsity.scalar()
-        if n in ("x", "lam_x"):
-            return ca.Sparsity.dense(self.nx)
-        if n in ("g", "lam_g"):
-            return ca.Sparsity.dense(self.ng)
-        if n == "lam_p":
-            return ca.Sparsity.dense(self.np_)
-        return ca.Sparsity(0, 0)
-
-    def eval(self, arg):
-        g = np.asarray(arg[ca.nlpsol_out().index("g")]).ravel()
-        f = float(arg[ca.nlpsol_out().index("f")])
-        viol = float(np.max(np.concatenate([[0.0], self.lbg - g, g - self.ubg])))
-        print(f"  iter {self.it:4d}  objective {f:12.6g}  infeasibility {viol:9.3g}",
-              file=self.stream or sys.stderr, flush=True)
-        self.it += 1
-        return [0]
-
-
-class _LagrangianHessian(ca.Callback):
-    """Exact Hessian of the Lagrangian for the warm-start SQP: the objective's (CasADi) plus
-    the constraints' curvature at the instants with non-zero multipliers
-    (:meth:`ConstraintDerivatives.curvature`); eigenvalues clipped at a small positive floor
-    when the sum is not positive definite (the QP solver needs a convex QP)."""
-
-    def __init__(self, planner):
-        ca.Callback.__init__(self)
-        X, Pp = planner.nlp["x"], planner.nlp["p"]
-        self.pl = planner
-        self.nx, self.np_ = X.numel(), Pp.numel()
-        self.Hf = ca.Function("hess_f", [X, Pp], [ca.hessian(planner.nlp["f"], X)[0]])
-        self.construct("lagrangian_hessian", {})
-
-    def get_n_in(self):
-        return 4
-
-    def get_n_out(self):
-        return 1
-
-    def get_name_in(self, i):
-        return ("x", "p", "lam_f", "lam_g")[i]
-
-    def get_name_out(self, i):
-        return "hess_gamma_x_x"
-
-    def get_sparsity_in(self, i):
-        return ca.Sparsity.dense((self.nx, self.np_, 1, self.pl.ng)[i])
-
-    def get_sparsity_out(self, i):
-        return ca.Sparsity.dense(self.nx, self.nx)
-
-    def eval(self, arg):
-        pl = self.pl
-        x, p = np.asarray(arg[0]).ravel(), np.asarray(arg[1]).ravel()
-        lam_f, lam_g = float(arg[2]), np.asarray(arg[3]).ravel()
-        H = lam_f * np.asarray(self.Hf(x, p))
-        nout, nR = len(pl.outputs), len(pl.problem.system.robots)
-        Y = np.asarray(pl.Ytau_fun(x, p))
-        H += pl.derivs.curvature(Y, p[pl.npar - 1], p[6 * nout:6 * nout + nR],
-                                 p[p.size - pl.theta.size:], lam_g)
-        H = 0.5 * (H + H.T)
-        if not np.all(np.isfinite(H)):
-            raise RuntimeError("non-finite Lagrangian Hessian")
-        try:
-            np.linalg.cholesky(H)
-        except np.linalg.LinAlgError:
-            ev, V = np.linalg.eigh(H)
-            floor = 1e-8 * max(1.0, np.abs(ev).max())
-            H = (V * np.maximum(ev, floor)) @ V.T
-        return [H]
-
-
 class Planner:
     """The planning NLP of one problem, built once and solvable many times.
 
@@ -180,20 +83,12 @@ class Planner:
     """
 
     def __init__(self, problem, samples: int | None = None, progress: bool = False,
-                 tau=None):
+                 tau=None, segments: int | None = None):
         self.problem = problem
         self.fm = problem.flatmap
         self.K = self.fm.order
-        self.degree, self.segments = resolve_segments(problem)
-        self.basis = BSplineBasis(self.degree, self.segments)
-        self.r = self.K + 1
-        self.nfree = self.basis.size - 2 * self.r
-        if tau is not None:
-            self.tau = np.unique(np.clip(np.asarray(tau, float), 1e-9, 1 - 1e-9))
-            self.N = self.tau.size
-        else:
-            self.N = int(samples or problem.solver["samples"])
-            self.tau = (np.arange(self.N) + 0.5) / self.N
+        self.progress = progress
+        self._statics = {}  # rest states already solved/checked (re-solves keep their start)
         self.outputs = list(self.fm.outputs)
         self.duration_free = problem.free_duration
         self.path = problem.path
@@ -203,13 +98,47 @@ class Planner:
                                "(their times are absolute)")
         self.families = [c(problem) for c in FAMILIES]
         self.families = [c for c in self.families if c.active]
-        self.progress = progress
-        self._warm = None
+        self.degree, self.segments = resolve_segments(problem)
+        self.guide = None
+        t0 = time.perf_counter()
+        if segments is not None:
+            self.segments = int(segments)
+        elif (problem.solver["segments"] == "auto" and self.path is None
+              and not problem.waypoints):
+            self._prepare_guide()
+        self.guide_time_s = time.perf_counter() - t0
+        self.basis = BSplineBasis(self.degree, self.segments)
+        self.r = self.K + 1
+        self.nfree = self.basis.size - 2 * self.r
+        if tau is not None:
+            self.tau = np.unique(np.clip(np.asarray(tau, float), 1e-9, 1 - 1e-9))
+            self.N = self.tau.size
+        else:
+            self.N = int(samples or problem.solver["samples"])
+            self.tau = (np.arange(self.N) + 0.5) / self.N
         self._last = None
         self._scale = None
-        self._exact = None
-        self._statics = {}  # rest states already solved/checked (re-solves keep their start)
+        self._cb = None
+        self._solvers = {}
         self._build()
+
+    def _prepare_guide(self):
+        """The cold solve's starting motions and the segment count they need (see
+        :mod:`.guide`); a rest state that breaks a limit raises InfeasibleError here."""
+        from .guide import Guide
+        prob = self.problem
+        start, goal, _ = self._boundaries(None, None)
+        self.guide = Guide(prob, start, goal, progress=self.progress)
+        motion = self.guide.motion("straight")
+        if self.guide.blocked and prob.solver["init"] != "straight":
+            motion = self.guide.motion("detour") or motion
+        T = prob.duration
+        if T is None:  # free duration: the init method's estimate
+            T = float(np.clip(self._timing(start, goal, None)[0], *prob.duration_bounds))
+        seg, _ = self.guide.choose_segments(motion, self.K, self.degree, self.segments, T,
+                                            int(prob.solver["samples"]))
+        self.segments = max(self.segments, seg)
+        self.guide.primary = motion
 
     # -- layout --------------------------------------------------------------------------------
     def _x_layout(self):
@@ -243,9 +172,13 @@ class Planner:
         J = fm.jets(pts, yaws, system=psys)
         theta_parts, theta_vals = [psys.theta], [psys.values(prob.system)]
         rows, lb, ub, self.row_family = [], [], [], []
+        self.param_offsets = {}  # family -> (offset, size) of its numbers in theta
+        off = theta_vals[0].size
         for c in self.families:
             pv = c.params()
             pc = ca.SX.sym(f"p_{c.family}", pv.size)
+            self.param_offsets[c.family] = (off, pv.size)
+            off += pv.size
             theta_parts.append(pc)
             theta_vals.append(pv)
             e, l, u = c.rows(J, pc if pv.size else None)
@@ -350,15 +283,30 @@ class Planner:
         pp = self.nlp["p"]
         self.jac_g = ca.Function("nlp_jac_g", [X, pp], [self.derivs.g, self.derivs.jac],
                                  ["x", "p"], ["g", "jac_g_x"])
-        cap = 100 if self.problem.solver["hessian"] == "objective" else None
-        self.solver = self._make_solver(warm=False, max_iter=min(cap or 10 ** 9,
-                                                                 self.problem.solver["max_iter"]))
-        self._warm = self._exact = self._sqp = None
+        self._solvers = {}
+        self._sqp = None
 
     def _refresh_derivatives(self):
         """Switch to the compiled library once its background compile has finished."""
         if self.derivs.library_ready():
             self._setup_derivatives(True)
+
+    def _callback(self):
+        # one callback shared by every solver: IPOPT keeps only a reference, and a freed
+        # callback stops the solver that used it at iteration 0 (User_Requested_Stop)
+        if self._cb is None:
+            self._cb = Progress(self.nx, self.ng, self.nlp["p"].numel(), self.lbg, self.ubg,
+                                verbose=self.progress)
+        return self._cb
+
+    def solver(self, hessian: str = "objective", warm: bool = False,
+               max_iter: int | None = None):
+        """The IPOPT solver with the ``hessian`` ("objective": the objective's own Hessian,
+        convex, no curvature of the constraints; "exact": the Lagrangian's), built once."""
+        key = (hessian, warm, max_iter, self.derivs.compiled)
+        if key not in self._solvers:
+            self._solvers[key] = self._make_solver(warm, max_iter, exact=hessian == "exact")
+        return self._solvers[key]
 
     def _make_solver(self, warm: bool, max_iter: int | None = None, exact: bool = False):
         prob = self.problem
@@ -377,7 +325,7 @@ class Planner:
             # interpreted, the per-instant Jacobian is slower than CasADi's AD of the graph
             # (30 ms vs 22 ms on c1): only the compiled one replaces it
             opts["jac_g"] = self.jac_g
-        if prob.solver["hessian"] == "objective" and not exact:
+        if not exact:
             # the snap/time/thrust objective's exact Hessian without the constraints' curvature:
             # convex, no regularization, and no second derivatives of the deep flatness chain
             # (measured: fewer iterations than the exact Hessian, each ~2x cheaper)
@@ -388,13 +336,8 @@ class Planner:
             opts["hess_lag"] = ca.Function("nlp_hess_l", [X, Pp, lam_f, lam_g], [lam_f * H],
                                            ["x", "p", "lam_f", "lam_g"],
                                            ["triu_hess_gamma_x_x"])
-        if self.progress:
-            # one callback shared by every solver: IPOPT keeps only a reference, and a freed
-            # callback stops the solver that used it at iteration 0 (User_Requested_Stop)
-            if getattr(self, "_cb", None) is None:
-                self._cb = _Progress(self.nx, self.ng, self.nlp["p"].numel(), self.lbg,
-                                     self.ubg)
-            opts["iteration_callback"] = self._cb
+        opts["iteration_callback"] = self._callback()
+        opts["show_eval_warnings"] = False
         return ca.nlpsol("planner", "ipopt", self.nlp, opts)
 
     def prepare_warm(self) -> float:
@@ -407,13 +350,13 @@ class Planner:
 
     def _sqp_solver(self):
         """The warm re-solve: CasADi's SQP (sqpmethod) with DAQP (a dual active-set QP solver),
-        the exact Lagrangian Hessian (:class:`_LagrangianHessian`) and the per-instant
+        the exact Lagrangian Hessian (:class:`LagrangianHessian`) and the per-instant
         Jacobian.  From the previous solution it converges quadratically: measured on c1 after
         a 5 cm goal change, 3 iterations, 27 ms, against IPOPT's 14-19 iterations
         (interior-point warm starts are weak).  qpOASES was as fast but prints a banner."""
         if self._sqp is None:
             X, Pp, f = self.nlp["x"], self.nlp["p"], self.nlp["f"]
-            self._hess_cb = _LagrangianHessian(self)
+            self._hess_cb = LagrangianHessian(self)
             g, jac = ((self.derivs.g, self.derivs.jac) if self.derivs.compiled else
                       (self.nlp["g"], ca.jacobian(self.nlp["g"], X)))
             jac_fg = ca.Function("nlp_jac_fg", [X, Pp], [f, ca.gradient(f, X), g, jac],
@@ -485,39 +428,44 @@ class Planner:
         return self._statics[key]
 
     # -- initial guess -------------------------------------------------------------------------
+    def _timing(self, start, goal, T):
+        """(duration, sampler or None) from ``solver.init``: ruckig (jerk-limited, no
+        waypoints), toppra (through the waypoints) or straight; with a fixed T only paths
+        use the sampler."""
+        prob = self.problem
+        init = prob.solver["init"]
+        if self.path is not None:
+            return prob.duration, None
+        if init == "ruckig" and not prob.waypoints:
+            return ruckig_guess(prob, start, goal, T)
+        if init in ("toppra", "ruckig"):
+            return toppra_guess(prob, start, goal, T, prob.waypoints)
+        T = T or float(np.mean(prob.duration_bounds))
+        return T, (lambda t: straight_guess(t, T, start, goal))
+
     def _guess(self, start, goal, T):
+        """(duration, {point: control points}) of the classic guess: the path's own curve, or
+        the minimum-snap spline with the same ends (and waypoints), timed by ``solver.init``.
+        The quasi-static guess (:mod:`.quasistatic`) is the default of a cold solve; this one
+        serves paths, waypoints and ``init: straight``."""
         prob = self.problem
         tfit = np.linspace(0, 1, 400)
-        init = prob.solver["init"]
         if self.path is not None:
             T = prob.duration
             traj = self._path_ref(start, tfit * T)
             for q in self.outputs:
                 traj.setdefault(q, np.repeat(start[q][None], tfit.size, 0))
-            goal = {q: traj[q][-1] for q in self.outputs}
-        elif init == "ruckig" and not prob.waypoints:
-            T, smp = ruckig_guess(prob, start, goal, T)
-            traj = smp(tfit * T)
-        elif init in ("toppra", "ruckig"):
-            T, smp = toppra_guess(prob, start, goal, T, prob.waypoints)
-            traj = smp(tfit * T)
-        else:
-            T = T or float(np.mean(prob.duration_bounds))
-            traj = straight_guess(tfit * T, T, start, goal)
-        if self.duration_free:
-            lo, hi = prob.duration_bounds
-            T = float(np.clip(T, lo, hi))
-        if self.path is None:
-            # the timing/duration came from the init method; the shape is the minimum-snap
-            # spline with the same ends (and waypoints): the NLP's own objective, unconstrained
-            C = {}
-            for q in self.outputs:
-                through = [(w["t"] / T, w["position"]) for w in prob.waypoints
-                           if w["point"] == q]
-                C[q] = self.basis.min_snap(start[q], goal[q], self.K, through=through)
+            C = {q: self.basis.rest_fit(tfit, traj[q], start[q], traj[q][-1], self.K,
+                                        goal_free=self.goal_free) for q in self.outputs}
             return T, C
-        C = {q: self.basis.rest_fit(tfit, traj[q], start[q], goal[q], self.K,
-                                    goal_free=self.goal_free) for q in self.outputs}
+        if T is None or self.duration_free:
+            T, _ = self._timing(start, goal, T)
+        if self.duration_free:
+            T = float(np.clip(T, *prob.duration_bounds))
+        C = {}
+        for q in self.outputs:
+            through = [(w["t"] / T, w["position"]) for w in prob.waypoints if w["point"] == q]
+            C[q] = self.basis.min_snap(start[q], goal[q], self.K, through=through)
         return T, C
 
     def _path_ref(self, start, t):
@@ -549,20 +497,35 @@ class Planner:
     def solve(self, start: dict | None = None, goal: dict | None = None,
               warm: bool | None = None, refine: int = 3, initial: Plan | None = None,
               duration: float | None = None) -> Plan:
-        """Solve for rest-to-rest motion between output positions ``start`` and ``goal``
-        ({point: (3,)}; default: the problem's).  ``warm``: reuse the last solution as the
-        initial point (default: when there is one).  ``refine``: re-solve up to this many
-        times with twice the collocation instants when the dense check finds a violation.
-        ``initial``: a plan whose splines are the initial point (instead of the init method).
-        ``duration``: solve for this duration (default: the problem's; with a free duration,
-        the duration is searched, see :meth:`_solve_free_time`).
+        """Plan rest-to-rest motion between output positions ``start`` and ``goal``
+        ({point: (3,)}; default: the problem's).
+
+        ``warm``: re-solve from the last solution (default: when there is one; SQP, then
+        IPOPT, then a cold solve).  ``refine``: re-solve up to this many times with more
+        collocation instants when the dense check finds a violation.  ``initial``: a plan
+        whose splines are the first initial point.  ``duration``: solve for this duration
+        (default: the problem's; a free duration is searched, see :mod:`.mintime`).
+
+        A cold solve runs the recovery ladder (:mod:`.ladder`): the quasi-static guess (or the
+        front end's detour), then other Hessians, obstacle homotopy, other detours, more
+        instants, within ``solver.time_limit``; ``plan.info['attempts']`` lists them and
+        ``plan.info['verdict']`` is ``solved`` or ``not_found`` (``infeasible`` is raised
+        as InfeasibleError with its proof).
         """
         self._refresh_derivatives()
         start, goal, hover = self._boundaries(start, goal)
         if self.duration_free and duration is None:
-            return self._solve_free_time(start, goal, hover, refine)
+            from .mintime import solve_free_duration
+            return solve_free_duration(self, start, goal, hover, refine)
         T = float(duration or self.problem.duration)
-        return self._solve_fixed(start, goal, hover, T, warm, refine, initial)
+        warm = (self._last is not None) if warm is None else warm
+        from .ladder import solve_cold
+        if warm and self._last is not None:
+            plan = self._solve_warm(start, goal, hover, T, refine)
+            if plan.success:
+                return plan
+            return solve_cold(self, start, goal, hover, T, refine, initial, before=[plan])
+        return solve_cold(self, start, goal, hover, T, refine, initial)
 
     def _boundaries(self, start, goal):
         prob = self.problem
@@ -579,210 +542,156 @@ class Planner:
         hover = np.array([S0["robots"][r.name]["thrust"][0] for r in prob.system.robots])
         return start, goal, hover
 
-    def _solve_free_time(self, start, goal, hover, refine):
-        """Free duration: search T on [min, max] with the fixed-duration NLP inside.
-
-        Shortening T scales the k-th derivative by T**-k (k up to 7 for body rates), so
-        letting IPOPT move T and the splines together diverged on c1_min_time (1000
-        iterations, infeasible); an outer search over T is robust: start from the init
-        method's duration (raised by 1.5x until feasible), bisect the feasibility edge
-        to 2 %, then a golden-section search of the objective between the edge and 2x it.
-        """
-        prob = self.problem
-        lo, hi = prob.duration_bounds
-        T0, _ = self._guess(start, goal, None)
-        trials, best = [], [None]
-        total = {"iterations": 0, "solve_time_s": 0.0}
-
-        # search solves are capped (an infeasible T must not cost 1000 iterations), the
-        # exact-Hessian retry too
-        cap = min(100, prob.solver["max_iter"])
-        solvers = {}
-
-        def make_search_solvers():
-            solvers["search"] = self._make_solver(warm=False, max_iter=cap)
-            solvers["exact"] = (self._make_solver(warm=False, max_iter=cap, exact=True)
-                                if prob.solver["hessian"] == "objective" else None)
-
-        make_search_solvers()
-
-        def evaluate(T):
-            if self.derivs.library_ready():  # a background compile finished: switch to it
-                self._refresh_derivatives()
-                make_search_solvers()
-            init = best[0]
-            plan = self._solve_fixed(start, goal, hover, T, False, 0, init, solvers["search"],
-                                     fallback=solvers["exact"])
-            total["iterations"] += plan.info["iterations"]
-            total["solve_time_s"] += plan.info["solve_time_s"]
-            ok = plan.info.get("ipopt_success", False)
-            cost = plan.info["objective"] if ok else np.inf
-            trials.append({"duration_s": T, "feasible": bool(ok), "objective": cost
-                           if np.isfinite(cost) else None})
-            if ok and (best[0] is None or cost < best[0].info["objective"]):
-                best[0] = plan
-            return cost, plan
-
-        T = float(np.clip(T0, lo, hi))
-        cost, plan = evaluate(T)
-        while not np.isfinite(cost) and T < hi:
-            T = min(hi, 1.5 * T)
-            cost, plan = evaluate(T)
-        if not np.isfinite(cost):
-            plan.info.update(total, duration_search=trials)
-            return plan
-        feas, infeas = T, None
-        if lo < T:
-            c_lo, _ = evaluate(lo)
-            if np.isfinite(c_lo):
-                feas = lo
-            else:
-                infeas = lo
-                while feas - infeas > 0.02 * feas:
-                    mid = 0.5 * (feas + infeas)
-                    c_mid, _ = evaluate(mid)
-                    if np.isfinite(c_mid):
-                        feas = mid
-                    else:
-                        infeas = mid
-        # golden section on [feas, upper] when the objective rises again past the edge
-        # (snap/thrust weigh in); a time-dominated objective is minimal at the edge itself
-        a, b = feas, min(hi, 2.0 * feas)
-        c_edge = best[0].info["objective"]
-        if b > a * 1.02 and evaluate(min(hi, 1.05 * a))[0] < c_edge:
-            gr = (np.sqrt(5) - 1) / 2
-            c, d = b - gr * (b - a), a + gr * (b - a)
-            fc, fd = evaluate(c)[0], evaluate(d)[0]
-            while b - a > 0.02 * a:
-                if fc < fd:
-                    b, d, fd = d, c, fc
-                    c = b - gr * (b - a)
-                    fc = evaluate(c)[0]
-                else:
-                    a, c, fc = c, d, fd
-                    d = a + gr * (b - a)
-                    fd = evaluate(d)[0]
-        plan = best[0]
-        final = self._solve_fixed(start, goal, hover, plan.duration, False, refine, plan)
-        total["iterations"] += final.info["iterations"]
-        total["solve_time_s"] += final.info["solve_time_s"]
-        final.info.update(total, duration_search=trials)
-        return final
-
-    def _solve_fixed(self, start, goal, hover, T, warm, refine, initial, solver=None,
-                     fallback=True) -> Plan:
-        """One fixed-duration solve.  ``fallback``: True (retry with the exact Hessian when the
-        objective-Hessian solve fails), a solver to retry with, or None (no retry)."""
-        prob = self.problem
-        warm = (self._last is not None) if warm is None else warm
-        if warm and self._last is not None:
-            x0, lam_x, lam_g = self._last
-            solver = self._warm or self._make_solver(warm=True)
-            self._warm = solver
-        else:
-            if initial is not None:
-                C0 = initial.coeffs
-            else:
-                _, C0 = self._guess(start, goal, T)
-            x0 = self._pack(C0, T)
-            lam_x = lam_g = None
-            solver = solver or self.solver
-            if self._scale is None:
-                Pn = self._params(start, goal if goal else {q: C0[q][-1] for q in self.outputs},
-                                  T)
-                scale = float(self.snap_fun(x0, Pn))
-                self._scale = scale if scale > 1e-12 else 1.0
-        scale = self._scale
+    def parameters(self, start, goal, hover, T, theta=None) -> np.ndarray:
+        """The NLP's parameter vector for a solve (``theta``: the numbers of the generated
+        code, default the problem's; the obstacle homotopy passes shrunk obstacles)."""
         P = self._params(start, goal, T)
         ref = np.zeros((0,))
         if self.path is not None:
             R = self._path_ref(start, self.tau * T)
             ref = np.concatenate([R[q].T for q in self.path["points"]], axis=0).ravel(order="F")
-        p_all = np.concatenate([P, [scale], hover, ref, self.theta])
+        th = self.theta if theta is None else theta
+        return np.concatenate([P, [self._scale], hover, ref, th])
+
+    def set_scale(self, C0: dict, start, goal, T):
+        """Normalize the snap term by the first initial guess's (objective ~ 1)."""
+        if self._scale is None:
+            x0 = self._pack(C0, T)
+            Pn = self._params(start, goal if goal else {q: C0[q][-1] for q in self.outputs}, T)
+            scale = float(self.snap_fun(x0, Pn))
+            self._scale = scale if np.isfinite(scale) and scale > 1e-12 else 1.0
+
+    def run(self, x0: np.ndarray, start, goal, hover, T: float, hessian: str = "objective",
+            lam=None, max_iter: int | None = None, deadline: float | None = None,
+            theta=None) -> Plan:
+        """One IPOPT solve from ``x0`` (and multipliers ``lam`` = (lam_x, lam_g): a warm
+        start); stops at ``deadline`` (perf_counter seconds).  Returns a Plan (no dense check
+        yet) whose ``info`` has ``ipopt_success``, ``status``, ``iterations``, ... and ``x``,
+        ``lam`` (for warm starts of the next attempt)."""
+        solver = self.solver(hessian, warm=lam is not None, max_iter=max_iter)
+        p_all = self.parameters(start, goal, hover, T, theta)
         args = dict(x0=x0, p=p_all, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
-        if lam_x is not None:
-            args.update(lam_x0=lam_x, lam_g0=lam_g)
+        if lam is not None:
+            args.update(lam_x0=lam[0], lam_g0=lam[1])
+        cb = self._callback()
+        cb.reset(deadline)
         t0 = time.perf_counter()
-        method, sol, ok, iters = "ipopt", None, False, 0
-        if warm and lam_x is not None:
-            # a warm re-solve: SQP from the previous primal-dual solution; IPOPT if it fails
-            # (measured on the duration search of c1_min_time: SQP between durations 5-40 %
-            # apart failed every time, the active set changes too much)
-            try:
-                sqp = self._sqp_solver()
-                sol = sqp(**args)
-                st = sqp.stats()
-            except RuntimeError as exc:  # a failed Hessian callback or QP plugin: use IPOPT
-                log.warning("warm SQP failed (%s); IPOPT from the previous solution", exc)
-                sol, st = None, {"return_status": "error"}
-            iters = int(st.get("iter_count", 0))
-            ok = bool(st.get("success", False)) and st.get("return_status") == "Solve_Succeeded"
-            if ok:
-                method, stats = "sqp", st
-            elif self.progress:
-                print(f"  warm SQP: {st.get('return_status')} after {iters} iterations; "
-                      "IPOPT from the previous solution", file=sys.stderr, flush=True)
-        if not ok:
-            sol = solver(**args)
-            stats = solver.stats()
-            ok = bool(stats.get("success", False))
-            iters += int(stats.get("iter_count", -1))
-        used_exact = False
-        if not ok and fallback is not None and prob.solver["hessian"] == "objective":
-            # the objective-only Hessian ignores the constraints' curvature; when IPOPT fails
-            # with it (seen on c3_obstacles: order 12, invalid numbers) retry with the exact one
-            if fallback is True:
-                if self._exact is None:
-                    self._exact = self._make_solver(warm=False, exact=True)
-                fallback = self._exact
-            args.pop("lam_x0", None)
-            args.pop("lam_g0", None)
-            args["x0"] = x0
-            sol = fallback(**args)
-            stats = fallback.stats()
-            ok = bool(stats.get("success", False))
-            iters += int(stats.get("iter_count", -1))
-            used_exact = True
-        solve_time = time.perf_counter() - t0
+        sol = solver(**args)
+        stats = solver.stats()
+        cb.deadline = None
+        ok = bool(stats.get("success", False))
+        status = stats.get("return_status", "unknown")
+        if cb.stationary:
+            # feasible and the objective stationary (see callbacks.Progress): converged in
+            # practice; the dense check still decides
+            ok, status = True, "Solve_Succeeded (objective stationary)"
+        elif cb.stopped:
+            status = "time limit"
         x = np.asarray(sol["x"]).ravel()
-        if ok:
-            self._last = (x, np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
+        info = {"status": status, "ipopt_success": ok, "ipopt_status": status,
+                "iterations": int(stats.get("iter_count", 0)),
+                "solve_time_s": time.perf_counter() - t0, "objective": float(sol["f"]),
+                "method": "exact-Hessian IPOPT" if hessian == "exact" else "ipopt",
+                "hessian": hessian, "warm_start": lam is not None}
+        plan = self._plan(x, start, goal, T, info)
+        plan.x = x
+        plan.lam = (np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
+        return plan
+
+    def _plan(self, x, start, goal, T, info) -> Plan:
+        P = self._params(start, goal, T)
         Cm = np.asarray(self.C_fun(x, P))
         coeffs = {q: Cm[:, 3 * i:3 * i + 3] for i, q in enumerate(self.outputs)}
-        info = {"status": stats.get("return_status", "unknown"), "ipopt_success": ok,
-                "ipopt_status": stats.get("return_status", "unknown"),
-                "iterations": iters, "solve_time_s": solve_time, "exact_hessian_fallback": used_exact,
-                "build_time_s": self.build_time_s, "objective": float(sol["f"]),
-                "snap": float(self.snap_fun(x, P)), "samples": self.N, "warm_start": bool(warm),
-                "method": "exact-Hessian IPOPT" if used_exact else method,
-                "compiled_derivatives": self.derivs.compiled,
-                "degree": self.degree, "segments": self.segments}
-        plan = Plan(prob, self.basis, coeffs, T, info=info)
+        info = dict(info)
+        info.update(build_time_s=self.build_time_s, snap=float(self.snap_fun(x, P)),
+                    samples=self.N, compiled_derivatives=self.derivs.compiled,
+                    degree=self.degree, segments=self.segments)
+        return Plan(self.problem, self.basis, coeffs, T, info=info)
+
+    def finish(self, plan: Plan, start, goal, hover, refine: int, deadline=None) -> Plan:
+        """The dense check of a solve's result; an accepted plan that violates a limit
+        between collocation instants is re-solved with more instants (up to ``refine``
+        times).  Sets ``success`` and ``status`` (and remembers a success for warm starts)."""
         chk = dense_check(plan)
         plan.info["check"] = chk
         fam = ("thrust", "tilt", "tension", "collision", "separation", "floor", "body_rate")
         violated = any(chk[k] > 0 for k in fam) or not chk["finite"]
-        if ok and violated and refine > 0:
+        ok = plan.info.get("ipopt_success", False)
+        if ok and violated and refine > 0 and (deadline is None
+                                               or time.perf_counter() < deadline):
             # twice as many instants, plus those of the dense grid where a row of the NLP
             # (with its margin) is exceeded: a narrow peak between instants (seen: a 40 ms
             # body-rate peak between instants 19 ms apart) gets an instant of its own
             N2 = 2 * self.N
             tau2 = np.union1d((np.arange(N2) + 0.5) / N2, self._exceeded_instants(plan))
-            finer = Planner(prob, tau=tau2, progress=self.progress)
+            finer = Planner(self.problem, tau=tau2, progress=self.progress,
+                            segments=self.segments)
             finer._scale = self._scale
-            finer_plan = finer._solve_fixed(start, goal, hover, T, False, refine - 1, plan)
-            finer_plan.info["solve_time_s"] += solve_time
-            finer_plan.info["iterations"] += plan.info["iterations"]
-            finer_plan.info["refined_from_samples"] = self.N
-            return finer_plan
+            x0 = finer._pack(plan.coeffs, plan.duration)
+            fp = finer.run(x0, start, goal, hover, plan.duration, plan.info["hessian"],
+                           deadline=deadline)
+            fp = finer.finish(fp, start, goal, hover, refine - 1, deadline)
+            fp.info["solve_time_s"] += plan.info["solve_time_s"]
+            fp.info["iterations"] += plan.info["iterations"]
+            fp.info["refined_from_samples"] = self.N
+            fp.info.setdefault("refinements", []).insert(0, {
+                "samples": self.N, "iterations": plan.info["iterations"],
+                "status": plan.info["status"], "binding": chk["binding"]})
+            return fp
         if ok and not violated:
             plan.info.update(status="solved", success=True)
+            x = getattr(plan, "x", None)
+            if x is not None:
+                self._last = (x, *plan.lam)
         elif ok:
             plan.info.update(status=f"dense check failed: {chk['binding']}", success=False)
         else:
-            plan.info.update(status=f"infeasible ({info['status']}): binding limit "
-                             f"{chk['binding'] or 'unknown'}", success=False)
+            plan.info.update(success=False)
         plan.info["binding"] = chk["binding"] if not plan.info["success"] else None
+        return plan
+
+    def _solve_warm(self, start, goal, hover, T, refine) -> Plan:
+        """A warm re-solve: SQP from the previous primal-dual solution; IPOPT (warm) if it
+        fails (measured on the duration search of c1_min_time: SQP between durations 5-40 %
+        apart failed every time, the active set changes too much)."""
+        x0, lam_x, lam_g = self._last
+        p_all = self.parameters(start, goal, hover, T)
+        args = dict(x0=x0, p=p_all, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg,
+                    lam_x0=lam_x, lam_g0=lam_g)
+        t0 = time.perf_counter()
+        try:
+            sqp = self._sqp_solver()
+            sol = sqp(**args)
+            st = sqp.stats()
+        except RuntimeError as exc:  # a failed Hessian callback or QP plugin: use IPOPT
+            log.warning("warm SQP failed (%s); IPOPT from the previous solution", exc)
+            sol, st = None, {"return_status": "error"}
+        iters = int(st.get("iter_count", 0))
+        ok = bool(st.get("success", False)) and st.get("return_status") == "Solve_Succeeded"
+        if ok:
+            x = np.asarray(sol["x"]).ravel()
+            info = {"status": "Solve_Succeeded", "ipopt_success": True,
+                    "ipopt_status": "Solve_Succeeded", "iterations": iters,
+                    "solve_time_s": time.perf_counter() - t0, "objective": float(sol["f"]),
+                    "method": "sqp", "hessian": "exact", "warm_start": True}
+            plan = self._plan(x, start, goal, T, info)
+            plan.x = x
+            plan.lam = (np.asarray(sol["lam_x"]).ravel(),
+                        np.asarray(sol["lam_g"]).ravel())
+        else:
+            if self.progress:
+                print(f"  warm SQP: {st.get('return_status')} after {iters} iterations; "
+                      "IPOPT from the previous solution", file=sys.stderr, flush=True)
+            plan = self.run(x0, start, goal, hover, T, "objective", lam=(lam_x, lam_g))
+            plan.info["iterations"] += iters
+            plan.info["solve_time_s"] = time.perf_counter() - t0
+        plan = self.finish(plan, start, goal, hover, refine)
+        plan.info["attempts"] = [{"strategy": f"warm re-solve ({plan.info['method']})",
+                                  "status": plan.info["status"],
+                                  "iterations": plan.info["iterations"],
+                                  "time_s": plan.info["solve_time_s"]}]
+        if plan.success:
+            plan.info["verdict"] = "solved"
         return plan
 
 

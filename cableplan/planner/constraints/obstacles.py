@@ -45,6 +45,21 @@ def _numbers(ob) -> list:
     return [*ob.lo, *ob.hi]
 
 
+def _scaled(ob, s: float):
+    """The obstacle shrunk (s < 1) about its centre: radii, a cylinder's height, a box's
+    half-extents."""
+    import dataclasses
+    if s == 1.0:
+        return ob
+    if ob.type == "sphere":
+        return dataclasses.replace(ob, radius=s * ob.radius)
+    if ob.type == "cylinder":
+        zc, zh = 0.5 * (ob.z[0] + ob.z[1]), 0.5 * (ob.z[1] - ob.z[0])
+        return dataclasses.replace(ob, radius=s * ob.radius, z=(zc - s * zh, zc + s * zh))
+    c, h = 0.5 * (np.asarray(ob.lo) + np.asarray(ob.hi)), 0.5 * (np.asarray(ob.hi) - np.asarray(ob.lo))
+    return dataclasses.replace(ob, lo=tuple(c - s * h), hi=tuple(c + s * h))
+
+
 def _smooth_outside(kind, q, p, clearance):
     """Scalar expression >= 0 implies the point p is outside the obstacle (numbers ``q``, see
     :func:`_numbers`) grown by ``clearance``."""
@@ -76,10 +91,13 @@ class ObstacleConstraint(Constraint):
                for q in range(1, s.n + 1)]
         return pts
 
-    def params(self):
-        out = [x for ob in self.problem.obstacles for x in _numbers(ob)]
-        return np.array(out + [self.problem.clearance_robot + self.margin,
-                               self.problem.clearance_cable + self.margin], float)
+    def params(self, scale: float = 1.0):
+        """The obstacles' numbers and the clearances (with the margin); ``scale`` < 1 shrinks
+        every obstacle about its centre and the clearances with it (the obstacle homotopy
+        of the recovery ladder grows them back to 1)."""
+        out = [x for ob in self.problem.obstacles for x in _numbers(_scaled(ob, scale))]
+        return np.array(out + [scale * self.problem.clearance_robot + self.margin,
+                               scale * self.problem.clearance_cable + self.margin], float)
 
     def rows(self, J, p=None):
         s = self.problem.system

@@ -1,0 +1,150 @@
+"""CasADi callbacks of the planner: per-iteration progress and deadline, and the warm SQP's
+exact Lagrangian Hessian."""
+from __future__ import annotations
+
+import sys
+import time
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["Progress", "LagrangianHessian", "STATIONARY_WINDOW", "STATIONARY_REL"]
+
+STATIONARY_WINDOW = 10  # iterations
+STATIONARY_REL = 1e-4  # relative objective change over the window that counts as converged
+FEASIBLE_TOL = 1e-7  # largest constraint violation (in the rows' units) that counts as feasible
+
+
+class Progress(ca.Callback):
+    """Per-iteration hook of every IPOPT solve of a planner: a progress line on stderr
+    (iteration, objective, constraint violation) when ``verbose``, and a deadline: past
+    ``deadline`` (a ``time.perf_counter()`` value) the solve stops (User_Requested_Stop), which
+    bounds each attempt of the recovery ladder.  It also remembers the last iterate
+    (``last_x``), so a stopped attempt still has its point."""
+
+    def __init__(self, nx, ng, np_, lbg, ubg, stream=None, verbose=True):
+        ca.Callback.__init__(self)
+        self.nx, self.ng, self.np_ = nx, ng, np_
+        self.lbg, self.ubg = lbg, ubg
+        self.stream = stream
+        self.verbose = verbose
+        self.it = 0
+        self.deadline = None
+        self.stopped = False
+        self.stationary = False
+        self.stop_when_stationary = True
+        self.last_x = None
+        self.history = []  # (objective, infeasibility) per iteration of the current solve
+        self.construct("progress", {})
+
+    def reset(self, deadline=None):
+        """Before a solve: its deadline, and a fresh history."""
+        self.deadline, self.stopped, self.stationary = deadline, False, False
+        self.last_x, self.history = None, []
+
+    def _stationary(self) -> bool:
+        """Feasible and the objective moved less than STATIONARY_REL (relative) over the last
+        STATIONARY_WINDOW iterations: IPOPT's long tails on these problems (measured: c1 over
+        a sphere, within 2e-4 of the final objective at iteration 15 of 89) are stopped."""
+        h = self.history
+        if len(h) <= STATIONARY_WINDOW:
+            return False
+        f1, v1 = h[-1]
+        f0, _ = h[-1 - STATIONARY_WINDOW]
+        feasible = all(v <= FEASIBLE_TOL for _, v in h[-STATIONARY_WINDOW:])
+        return feasible and abs(f0 - f1) <= STATIONARY_REL * max(abs(f1), 1e-3)
+
+    def get_n_in(self):
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ca.nlpsol_out(i)
+
+    def get_name_out(self, i):
+        return "ret"
+
+    def get_sparsity_in(self, i):
+        n = ca.nlpsol_out(i)
+        if n in ("f",):
+            return ca.Sparsity.scalar()
+        if n in ("x", "lam_x"):
+            return ca.Sparsity.dense(self.nx)
+        if n in ("g", "lam_g"):
+            return ca.Sparsity.dense(self.ng)
+        if n == "lam_p":
+            return ca.Sparsity.dense(self.np_)
+        return ca.Sparsity(0, 0)
+
+    def eval(self, arg):
+        g = np.asarray(arg[ca.nlpsol_out().index("g")]).ravel()
+        f = float(arg[ca.nlpsol_out().index("f")])
+        viol = float(np.max(np.concatenate([[0.0], self.lbg - g, g - self.ubg])))
+        if self.verbose:
+            print(f"  iter {self.it:4d}  objective {f:12.6g}  infeasibility {viol:9.3g}",
+                  file=self.stream or sys.stderr, flush=True)
+        self.last_x = np.asarray(arg[ca.nlpsol_out().index("x")]).ravel().copy()
+        self.history.append((f, viol))
+        self.it += 1
+        if self.deadline is not None and time.perf_counter() > self.deadline:
+            self.stopped = True
+            return [1]
+        if self.stop_when_stationary and self._stationary():
+            self.stationary = True
+            return [1]
+        return [0]
+
+
+class LagrangianHessian(ca.Callback):
+    """Exact Hessian of the Lagrangian for the warm-start SQP: the objective's (CasADi) plus
+    the constraints' curvature at the instants with non-zero multipliers
+    (:meth:`ConstraintDerivatives.curvature`); eigenvalues clipped at a small positive floor
+    when the sum is not positive definite (the QP solver needs a convex QP)."""
+
+    def __init__(self, planner):
+        ca.Callback.__init__(self)
+        X, Pp = planner.nlp["x"], planner.nlp["p"]
+        self.pl = planner
+        self.nx, self.np_ = X.numel(), Pp.numel()
+        self.Hf = ca.Function("hess_f", [X, Pp], [ca.hessian(planner.nlp["f"], X)[0]])
+        self.construct("lagrangian_hessian", {})
+
+    def get_n_in(self):
+        return 4
+
+    def get_n_out(self):
+        return 1
+
+    def get_name_in(self, i):
+        return ("x", "p", "lam_f", "lam_g")[i]
+
+    def get_name_out(self, i):
+        return "hess_gamma_x_x"
+
+    def get_sparsity_in(self, i):
+        return ca.Sparsity.dense((self.nx, self.np_, 1, self.pl.ng)[i])
+
+    def get_sparsity_out(self, i):
+        return ca.Sparsity.dense(self.nx, self.nx)
+
+    def eval(self, arg):
+        pl = self.pl
+        x, p = np.asarray(arg[0]).ravel(), np.asarray(arg[1]).ravel()
+        lam_f, lam_g = float(arg[2]), np.asarray(arg[3]).ravel()
+        H = lam_f * np.asarray(self.Hf(x, p))
+        nout, nR = len(pl.outputs), len(pl.problem.system.robots)
+        Y = np.asarray(pl.Ytau_fun(x, p))
+        H += pl.derivs.curvature(Y, p[pl.npar - 1], p[6 * nout:6 * nout + nR],
+                                 p[p.size - pl.theta.size:], lam_g)
+        H = 0.5 * (H + H.T)
+        if not np.all(np.isfinite(H)):
+            raise RuntimeError("non-finite Lagrangian Hessian")
+        try:
+            np.linalg.cholesky(H)
+        except np.linalg.LinAlgError:
+            ev, V = np.linalg.eigh(H)
+            floor = 1e-8 * max(1.0, np.abs(ev).max())
+            H = (V * np.maximum(ev, floor)) @ V.T
+        return [H]

@@ -1,0 +1,250 @@
+"""Collision-free front end: a geometric search over the robots' positions (OMPL).
+
+When the straight motion's rest shapes run through an obstacle, the NLP would have to find the
+way round from inside it (measured: c1 with a sphere at the lowest point's height, 229
+iterations instead of 12).  The best trajectory optimizers start from a geometric path instead;
+so does this one:
+
+* the search space is the robots' positions: first the formation's (its centroid and its
+  progress from the start formation to the goal's: 4 coordinates), then, if that finds
+  nothing, every robot's (3 nR coordinates); bounded around the start, the goal and the
+  obstacles;
+* a state is valid when the statics give a stable rest shape that meets every limit, tightened
+  by a margin (:class:`RestChecker`): each cable point and points along each segment clear every
+  obstacle by the clearances, tensions stay above tension_min, hover thrust and tilt stay within
+  the robots' limits, robots keep their separation and stay above the floor;
+* motions are checked at a fine resolution (about 1 cm of robot motion), each state's statics
+  warm-started from the last (continuation along the motion);
+* OMPL's RRT-Connect (bidirectional, fast in high dimension) finds a path, OMPL's path simplifier
+  shortcuts it; the corners are then rounded by a moving average and the rounded path is checked
+  again (rounding less when it fails).
+
+The search runs in a forked child process with a fixed seed, so its result does not depend on
+what ran before in the same process (OMPL's random generator can be seeded only once per
+process); without ``fork`` it runs in-process.  OMPL is an optional dependency
+(``pip install ompl``); without it the front end reports itself unavailable.
+"""
+from __future__ import annotations
+
+import logging
+import multiprocessing as mp
+import time
+
+import numpy as np
+
+from .rest_check import RestChecker
+
+__all__ = ["available", "search", "smooth_path", "path_violation", "SearchResult"]
+
+log = logging.getLogger("cableplan")
+
+RESOLUTION = 0.025  # m of robot motion between the states checked along a motion (the
+# smoothed path is checked again every centimetre)
+
+
+def available() -> bool:
+    """OMPL's Python bindings are importable."""
+    try:
+        import ompl.geometric  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+class SearchResult(dict):
+    """``path`` (M, nR, 3) robot configurations from start to goal (or None), ``status``,
+    ``time_s``, ``checks`` (states checked), ``planner``."""
+
+
+def _bounds(problem, R0, R1, pad: float):
+    pts = [np.asarray(R0).reshape(-1, 3), np.asarray(R1).reshape(-1, 3)]
+    for ob in problem.obstacles:
+        if ob.type == "sphere":
+            c, r = np.asarray(ob.center), ob.radius
+            pts.append(np.array([c - r, c + r]))
+        elif ob.type == "cylinder":
+            c, r = np.asarray(ob.center), ob.radius
+            z = np.clip(ob.z, -10, 10)
+            pts.append(np.array([[c[0] - r, c[1] - r, z[0]], [c[0] + r, c[1] + r, z[1]]]))
+        else:
+            pts.append(np.array([ob.lo, ob.hi]))
+    allp = np.concatenate(pts)
+    lo, hi = allp.min(axis=0) - pad, allp.max(axis=0) + pad
+    if problem.floor is not None:
+        lo[2] = max(lo[2], problem.floor + problem.clearance_robot)
+    return lo, hi
+
+
+class _Space:
+    """The search coordinates and the robot configuration they stand for.
+
+    ``robots``: all 3 nR robot coordinates.  ``formation``: the robots' centroid (3) and a
+    progress coordinate u in [0, D] (D the centroid's straight distance): the robots sit at
+    the centroid plus the formation interpolated between the start's and the goal's, so the
+    search is 4-dimensional whatever the number of robots, and its detours carry the
+    formation around the obstacle (a cable kept in shape) instead of tilting it at random.
+    """
+
+    def __init__(self, kind, R0, R1):
+        self.kind = kind
+        self.R0, self.R1 = np.asarray(R0, float), np.asarray(R1, float)
+        self.c0, self.c1 = self.R0.mean(axis=0), self.R1.mean(axis=0)
+        self.F0, self.F1 = self.R0 - self.c0, self.R1 - self.c1
+        self.D = max(float(np.linalg.norm(self.c1 - self.c0)), 0.1)
+        self.dim = 4 if kind == "formation" else self.R0.size
+
+    def robots(self, q) -> np.ndarray:
+        q = np.asarray(q, float)
+        if self.kind == "robots":
+            return q.reshape(self.R0.shape)
+        u = float(np.clip(q[3] / self.D, 0.0, 1.0))
+        return q[:3][None] + (1.0 - u) * self.F0 + u * self.F1
+
+    def ends(self):
+        if self.kind == "robots":
+            return self.R0.ravel(), self.R1.ravel()
+        return np.append(self.c0, 0.0), np.append(self.c1, self.D)
+
+    def bounds(self, lo, hi):
+        if self.kind == "robots":
+            n = self.R0.shape[0]
+            return np.tile(lo, n), np.tile(hi, n)
+        spread = np.abs(np.concatenate([self.F0, self.F1])).max(axis=0)
+        return np.append(lo + spread, 0.0), np.append(hi - spread, self.D)
+
+
+def _search_inprocess(problem, R0, R1, time_limit, seed, scale, kind="formation"):
+    from ompl import base as ob
+    from ompl import geometric as og
+    from ompl import util as ou
+    ou.setLogLevel(ou.LOG_NONE)
+    try:
+        ou.RNG.setSeed(int(seed) + 1)
+    except Exception:  # already seeded in this process: still a valid (random) search
+        pass
+    space_def = _Space(kind, R0, R1)
+    dim = space_def.dim
+    checker = RestChecker(problem, scale)
+    length = float(np.sum(problem.system.rest_lengths))
+    lo, hi = _bounds(problem, R0, R1, pad=0.3 + 0.5 * length)
+    lo, hi = space_def.bounds(lo, hi)
+    hi = np.maximum(hi, lo + 1e-6)
+    space = ob.RealVectorStateSpace(dim)
+    b = ob.RealVectorBounds(dim)
+    for i in range(dim):
+        b.setLow(i, float(lo[i]))
+        b.setHigh(i, float(hi[i]))
+    space.setBounds(b)
+    ssu = og.SimpleSetup(space)
+
+    def valid(s):
+        return bool(checker.valid(space_def.robots([s[i] for i in range(dim)])))
+
+    ssu.setStateValidityChecker(valid)
+    start, goal = space.allocState(), space.allocState()
+    q0, q1 = space_def.ends()
+    for i in range(dim):
+        start[i] = float(q0[i])
+        goal[i] = float(q1[i])
+    ssu.setStartAndGoalStates(start, goal)
+    si = ssu.getSpaceInformation()
+    si.setStateValidityCheckingResolution(RESOLUTION / max(space.getMaximumExtent(), 1e-9))
+    ssu.setPlanner(og.RRTConnect(si))
+    t0 = time.perf_counter()
+    solved = ssu.solve(float(time_limit))
+    exact = bool(solved) and ssu.haveExactSolutionPath()
+    out = SearchResult(path=None, status="no path", checks=checker.calls,
+                       planner=f"RRTConnect ({kind} space, {dim}-D)")
+    if exact:
+        ssu.simplifySolution(min(1.0, 0.25 * time_limit))
+        p = ssu.getSolutionPath()
+        qs = [[p.getState(i)[j] for j in range(dim)] for i in range(p.getStateCount())]
+        out.update(path=np.array([space_def.robots(q) for q in qs]), status="found")
+        del p
+    out.update(time_s=time.perf_counter() - t0, checks=checker.calls)
+    del start, goal, si, ssu, space, b
+    return out
+
+
+def _child(conn, args):
+    try:
+        conn.send(_search_inprocess(*args))
+    except Exception as exc:  # report, never hang the parent
+        conn.send(SearchResult(path=None, status=f"error: {exc}", time_s=0.0, checks=0,
+                               planner="RRTConnect"))
+    finally:
+        conn.close()
+
+
+def search(problem, R0, R1, time_limit: float = 5.0, seed: int = 0,
+           scale: float = 1.0, kind: str = "formation") -> SearchResult:
+    """A collision-free path of robot configurations from R0 to R1 ((nR, 3) each).
+
+    ``kind``: the search space (see :class:`_Space`: ``formation`` 4-D, ``robots`` 3 nR-D).
+    ``scale`` scales the margins of :class:`RestChecker`.  Returns a :class:`SearchResult`;
+    ``path`` is None when OMPL is missing or no path was found in ``time_limit`` s.
+    """
+    if not available():
+        return SearchResult(path=None, status="unavailable (pip install ompl)", time_s=0.0,
+                            checks=0, planner=None)
+    args = (problem, np.asarray(R0, float), np.asarray(R1, float), time_limit, seed, scale,
+            kind)
+    try:
+        ctx = mp.get_context("fork")
+    except ValueError:
+        return _search_inprocess(*args)
+    a, b = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_child, args=(b, args), daemon=True)
+    proc.start()
+    b.close()
+    res = None
+    if a.poll(time_limit + 30.0):
+        try:
+            res = a.recv()
+        except EOFError:
+            res = None
+    proc.join(5.0)
+    if proc.is_alive():
+        proc.kill()
+    if res is None:
+        res = SearchResult(path=None, status="error: the search process died", time_s=0.0,
+                           checks=0, planner="RRTConnect")
+    return res
+
+
+def resample(path: np.ndarray, step: float) -> np.ndarray:
+    """The polyline through ``path`` (M, nR, 3) resampled every ``step`` m (max over robots)."""
+    X = path.reshape(len(path), -1)
+    seg = np.array([np.abs(path[i + 1] - path[i]).max() for i in range(len(path) - 1)])
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    n = max(2, int(np.ceil(cum[-1] / step)) + 1)
+    u = np.linspace(0.0, cum[-1], n)
+    return np.stack([np.interp(u, cum, X[:, j]) for j in range(X.shape[1])],
+                    axis=1).reshape(n, *path.shape[1:])
+
+
+def smooth_path(path: np.ndarray, width: float, step: float = 0.01) -> np.ndarray:
+    """Round the corners of ``path`` (M, nR, 3): a moving average of ``width`` m (about) over
+    the resampled polyline, the ends held (mirrored padding keeps them in place)."""
+    P = resample(path, step)
+    k = int(round(width / step))
+    if k < 2 or len(P) < 3:
+        return P
+    X = P.reshape(len(P), -1)
+    w = np.hanning(2 * k + 3)[1:-1]
+    w /= w.sum()
+    pad = np.concatenate([2 * X[:1] - X[k:0:-1], X, 2 * X[-1:] - X[-2:-k - 2:-1]])
+    Y = np.stack([np.convolve(pad[:, j], w, mode="valid") for j in range(X.shape[1])], axis=1)
+    Y[0], Y[-1] = X[0], X[-1]
+    return Y.reshape(P.shape)
+
+
+def path_violation(checker: RestChecker, path: np.ndarray, P0: np.ndarray):
+    """(worst violation, where, shapes) of the rest shapes along ``path`` (M, nR, 3), each
+    statics solve warm-started from the previous (P0 the first shape)."""
+    try:
+        shapes = checker.statics.along(path, guess=P0)
+    except Exception:
+        return np.inf, "the statics failed along the path", None
+    v, where = checker.worst(shapes)
+    return v, where, shapes

@@ -1,0 +1,195 @@
+"""Preparation of a cold solve: the motions to start from and the B-spline size they need.
+
+A :class:`Guide` looks at the problem before the NLP exists:
+
+1. the start and goal rest shapes and the straight robot motion between them;
+2. whether the straight motion's rest shapes run into an obstacle (beyond its clearance): then
+   the collision-free front end (:mod:`.frontend`) searches a detour first;
+3. which segment count the B-splines need so that the quasi-static guess is a good plan: the
+   smallest of a few candidates whose guess passes the dense check (every limit on a fine grid,
+   the real dynamics), else the one with the smallest violation.  A rigid translation needs
+   no more than the default (the straight guess is exact); an anchored order-12 chain changing
+   shape needed 24 instead of 16 (measured: with 16 the fitted outputs were 0.6 mm off the
+   rest shapes and the robots 0.28 m off, tilt 128 deg; with 24, 0.4 um and feasible).
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from ..bspline import BSplineBasis
+from ..plan import Plan, dense_check
+from . import frontend
+from .quasistatic import Motion, rest_shape
+from .rest_check import RestChecker
+from .tracking import track_robots
+
+__all__ = ["Guide", "violation_score"]
+
+#: relative scales to compare violations across families (as the dense check does)
+_SCALES = {"thrust": 0.01, "tilt": 0.01, "body_rate": 0.1, "collision": 0.005,
+           "separation": 0.005, "floor": 0.005}
+FAMILIES = ("thrust", "tilt", "tension", "collision", "separation", "floor", "body_rate")
+
+
+def violation_score(check: dict, tension_min: float) -> float:
+    """One number for a dense check: the largest violation relative to its family's scale
+    (inf when a quantity is not finite)."""
+    if not check.get("finite", True):
+        return np.inf
+    sc = dict(_SCALES, tension=max(tension_min, 1e-3))
+    return max(float(check[f]) / sc[f] for f in FAMILIES)
+
+
+def _segment_candidates(problem, order: int, base: int) -> list[int]:
+    out = [base]
+    for s in (order + 8, order + 12, order + 20, 2 * order + 24):
+        if s > out[-1] and s <= 200:
+            out.append(s)
+    return out
+
+
+class Guide:
+    """The motions a cold solve starts from, for one problem's start and goal.
+
+    Parameters
+    ----------
+    problem : the Problem (no ``task.path``).
+    start, goal : rest output positions {point: (3,)}.
+    progress : print what it does on stderr.
+    """
+
+    def __init__(self, problem, start: dict, goal: dict, progress: bool = False):
+        self.problem = problem
+        self.fm = problem.flatmap
+        self.start, self.goal = start, goal
+        self.P0 = rest_shape(self.fm, start)
+        self.P1 = rest_shape(self.fm, goal)
+        self.rpts = [r.point - 1 for r in problem.system.robots]
+        self.R0, self.R1 = self.P0[self.rpts], self.P1[self.rpts]
+        self.progress = progress
+        self.log = []  # what was done: (step, seconds, note)
+        self._motions = {}
+        self._guesses = {}
+        t = time.perf_counter()
+        self.straight = Motion(problem, self.P0, self.P1)
+        own = RestChecker(problem, scale=0.0)
+        if problem.obstacles:
+            S = self.straight.at(np.linspace(0, 1, 101))
+            self.blocked = _deeply_blocked(problem, S)
+            self.straight_violation = own.worst(S)
+        else:
+            self.blocked = False
+            self.straight_violation = (0.0, None)
+        self.log.append(("straight motion", time.perf_counter() - t,
+                         "blocked by an obstacle" if self.blocked else "clear"))
+
+    def motion(self, kind: str = "straight", seed: int = 0, time_limit: float = 5.0):
+        """The straight motion, or a detour from the front end (None when it finds none)."""
+        key = (kind, seed)
+        if key in self._motions:
+            return self._motions[key]
+        if kind == "straight":
+            m = self.straight
+        else:
+            m = self._detour(seed, time_limit)
+        self._motions[key] = m
+        return m
+
+    def _detour(self, seed, time_limit):
+        t = time.perf_counter()
+        res = frontend.search(self.problem, self.R0, self.R1, time_limit=time_limit,
+                              seed=seed, scale=1.0 + 0.5 * seed,
+                              kind="formation" if seed == 0 else "robots")
+        if res["path"] is None and seed == 0:
+            res = frontend.search(self.problem, self.R0, self.R1, time_limit=time_limit,
+                                  seed=seed, scale=1.0, kind="robots")
+        note = f"{res['status']} by {res.get('planner')} ({res.get('checks', 0)} states checked)"
+        path = res["path"]
+        if path is not None:
+            # round the corners, as much as the limits allow (the rounded path is checked)
+            chk = RestChecker(self.problem, scale=0.5)
+            for width in (0.3, 0.15, 0.07, 0.0):
+                sm = frontend.smooth_path(path, width)
+                v, _, _ = frontend.path_violation(chk, sm, self.P0)
+                if v <= 0.0:
+                    path = sm
+                    note += f"; corners rounded over {width:g} m"
+                    break
+            else:
+                path = frontend.resample(path, 0.01)
+                note += "; corners kept"
+        self.log.append((f"front end (seed {seed})", time.perf_counter() - t, note))
+        if self.progress:
+            import sys
+            print(f"  front end: {note}, {time.perf_counter() - t:.2f} s", file=sys.stderr,
+                  flush=True)
+        if path is None:
+            return None
+        return Motion(self.problem, self.P0, self.P1, via=path)
+
+    def guess(self, motion: Motion, basis, order: int, duration: float, samples: int):
+        """(control points, violation score, how) of the guess along ``motion`` in ``basis``:
+        the quasi-static fit, or, when that violates a limit, the robot-tracking fit
+        (:func:`.tracking.track_robots`) if it does better.  Remembered per basis."""
+        key = (id(motion), basis.degree, basis.segments, float(duration))
+        if key in self._guesses:
+            return self._guesses[key]
+        outs = self.fm.outputs
+        C = motion.coeffs(basis, order, outs)
+        score = self._score(basis, C, duration, samples)
+        how = "quasi-static fit"
+        if score > 0.0 and not motion.translation:
+            tau = np.linspace(0.0, 1.0, basis.size + 24)
+            Ct, info = track_robots(self.problem, basis, order, C,
+                                    motion.robots(basis, order, tau), tau, duration)
+            st = self._score(basis, Ct, duration, samples)
+            if st < score:
+                C, score = Ct, st
+                how = (f"robot-tracking fit (robots' RMS error {1e3 * info['rms_m'][0]:.3g} -> "
+                       f"{1e3 * info['rms_m'][1]:.3g} mm)")
+        self._guesses[key] = (C, score, how)
+        return C, score, how
+
+    def _score(self, basis, C, duration, samples):
+        plan = Plan(self.problem, basis, C, duration, info={"samples": samples})
+        return violation_score(dense_check(plan), self.problem.tension_min)
+
+    def choose_segments(self, motion: Motion, order: int, degree: int, base: int,
+                        duration: float, samples: int) -> tuple[int, float]:
+        """(segments, guess score): the smallest candidate whose guess passes the dense check
+        (else the one with the smallest violation)."""
+        if motion.translation and motion.kind == "straight":
+            return base, 0.0
+        t = time.perf_counter()
+        best = None
+        for seg in _segment_candidates(self.problem, order, base):
+            C, score, how = self.guess(motion, BSplineBasis(degree, seg), order, duration,
+                                       samples)
+            if best is None or score < best[1]:
+                best = (seg, score, how)
+            if score <= 0.0:
+                break
+        self.log.append(("segments", time.perf_counter() - t,
+                         f"{best[0]} ({best[2]}; guess violation score {best[1]:.3g})"))
+        return best[0], best[1]
+
+
+#: an obstacle blocks the straight motion when a rest shape enters it (its clearance zone
+#: excluded) deeper than this fraction of its size (radius, or a box's smallest half-side):
+#: then the detour is tried first.  Shallower, the NLP pushes the cable out in a few
+#: iterations (the shipped c1: 17 % of the sphere's radius, 12 iterations from straight).
+DEEP = 0.3
+
+
+def _deeply_blocked(problem, shapes) -> bool:
+    from .constraints.base import segment_samples
+    from .constraints.obstacles import signed_distance
+    pts = np.concatenate([shapes, segment_samples(shapes)], axis=1)
+    for ob in problem.obstacles:
+        size = ob.radius if ob.type in ("sphere", "cylinder") else \
+            0.5 * float(np.min(np.subtract(ob.hi, ob.lo)))
+        if -float(signed_distance(ob, pts).min()) > DEEP * size:
+            return True
+    return False

@@ -1,0 +1,274 @@
+"""The recovery ladder of a cold solve, and its honest verdict.
+
+A cold solve tries strategies in order until one gives a plan that passes the dense check, all
+within ``solver.time_limit`` seconds (each IPOPT run is stopped at its share of what is left):
+
+1. the primary guess: the quasi-static motion (straight, or the front end's detour when the
+   straight motion runs into an obstacle), or the path's curve / the waypoints' minimum-snap
+   spline / ``initial``; with the objective's Hessian when the guess is a rigid translation
+   (c1-like moves: 12 iterations), else the exact Hessian (a shape change: the objective-only
+   model leaves the equilibrium manifold at the first step);
+2. the same guess with the exact Hessian (when 1 used the objective's);
+3. with obstacles: the front end's detour (when 1 went straight), the obstacle homotopy
+   (obstacles and clearances grown from a quarter of their size to full size, each solve warm
+   started from the last), another detour (another seed, larger margins);
+4. twice the collocation instants, from the best point so far;
+5. more B-spline segments, from the guess.
+
+Every attempt is recorded (``plan.info['attempts']``: strategy, status, iterations, time, the
+dense check's violation score and binding limit).  When no strategy converges but some
+candidate (an attempt's last point, or the guess itself) passes the dense check, that plan is
+returned as solved but ``optimal: false``.  Otherwise the verdict is ``not_found`` with the
+best candidate's largest violations: the guess is a candidate too, so the figure reported is
+never that of a diverged iterate.  ``infeasible`` (a proof) is decided before the ladder, by the
+rest-state checks (:meth:`Planner._boundaries`).
+"""
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+
+from ..plan import Plan, dense_check
+from .guide import Guide, violation_score
+
+__all__ = ["solve_cold", "HOMOTOPY"]
+
+FIRST_CAP = 100  # iterations of an objective-Hessian attempt (it converges in ~10 or not at all)
+HOMOTOPY = (0.25, 0.5, 0.75, 1.0)  # obstacle sizes of the homotopy
+
+
+class _Ladder:
+    def __init__(self, planner, start, goal, hover, T, refine, before=()):
+        self.pl = planner
+        self.problem = planner.problem
+        self.start, self.goal, self.hover, self.T = start, goal, hover, T
+        self.refine = refine
+        self.t0 = time.perf_counter()
+        self.deadline = self.t0 + float(self.problem.solver["time_limit"])
+        self.attempts = []
+        self.candidates = []  # (score, plan, strategy): every plan looked at
+        self.solved = None
+        for p in before:
+            self._record(p.info["attempts"][0]["strategy"], p)
+
+    # -- bookkeeping ----------------------------------------------------------------------
+    def remaining(self) -> float:
+        return self.deadline - time.perf_counter()
+
+    def share(self, last: bool = False) -> float:
+        """Deadline of the next attempt: half of what is left (all of it for the last)."""
+        now = time.perf_counter()
+        return self.deadline if last else now + max(0.5 * (self.deadline - now), 0.0)
+
+    def _score(self, plan) -> float:
+        chk = plan.info.get("check") or dense_check(plan)
+        plan.info["check"] = chk
+        return violation_score(chk, self.problem.tension_min)
+
+    def _record(self, strategy, plan, time_s=None):
+        score = self._score(plan)
+        self.attempts.append({
+            "strategy": strategy, "status": plan.info.get("status", "unknown"),
+            "iterations": int(plan.info.get("iterations", 0)),
+            "time_s": float(plan.info.get("solve_time_s", 0.0) if time_s is None else time_s),
+            "violation": None if not np.isfinite(score) else float(score),
+            "binding": plan.info["check"].get("binding")})
+        self.candidates.append((score, plan, strategy))
+        if plan.info.get("success") and self.solved is None:
+            self.solved = plan
+        if self.pl.progress:
+            a = self.attempts[-1]
+            print(f"  attempt {len(self.attempts)}: {strategy}: {a['status']} "
+                  f"({a['iterations']} iterations, {a['time_s']:.2f} s)", file=sys.stderr,
+                  flush=True)
+        return plan
+
+    def note_guess(self, strategy, planner, C):
+        """The guess itself as a candidate plan (its dense check, no solve)."""
+        plan = Plan(self.problem, planner.basis, C, self.T,
+                    info={"samples": planner.N, "status": "initial guess", "iterations": 0,
+                          "solve_time_s": 0.0, "ipopt_success": False, "method": "guess",
+                          "segments": planner.segments, "degree": planner.degree,
+                          "compiled_derivatives": planner.derivs.compiled})
+        score = self._score(plan)
+        self.candidates.append((score, plan, f"{strategy} (the guess itself)"))
+
+    def attempt(self, strategy, planner, x0, hessian, lam=None, theta=None, max_iter=None,
+                last=False, finish=True):
+        if self.remaining() <= 0 or self.solved is not None:
+            return None
+        plan = planner.run(x0, self.start, self.goal, self.hover, self.T, hessian, lam=lam,
+                           max_iter=max_iter, deadline=self.share(last), theta=theta)
+        if finish:
+            plan = planner.finish(plan, self.start, self.goal, self.hover, self.refine,
+                                  self.deadline)
+        else:
+            plan.info.setdefault("success", False)
+        return self._record(strategy, plan)
+
+    # -- the result -----------------------------------------------------------------------
+    def result(self) -> Plan:
+        total_it = sum(a["iterations"] for a in self.attempts)
+        total_t = time.perf_counter() - self.t0
+        if self.solved is not None:
+            plan = self.solved
+            plan.info.update(verdict="solved", optimal=True)
+        else:
+            feasible = [c for c in self.candidates if c[0] <= 0.0]
+            if feasible:
+                # prefer an optimizer's point over the bare guess, then the lower snap
+                _, plan, strategy = min(feasible, key=lambda c: (
+                    c[1].info.get("method") == "guess", c[1].info.get("snap", np.inf)))
+                plan.info.update(
+                    verdict="solved", optimal=False, success=True,
+                    status=f"solved (feasible, not optimal: from {strategy}; no attempt "
+                           "converged within solver.time_limit)", binding=None)
+            else:
+                score, plan, strategy = min(self.candidates, key=lambda c: c[0])
+                binding = plan.info["check"].get("binding") or "unknown"
+                plan.info.update(
+                    verdict="not_found", optimal=False, success=False,
+                    status=f"not found: the best attempt ({strategy}) violates {binding}",
+                    binding=binding)
+        plan.info["attempts"] = self.attempts
+        plan.info["iterations"] = total_it
+        plan.info["solve_time_s"] = total_t
+        return plan
+
+
+def _motion_strategy(motion) -> str:
+    return "quasi-static detour (front end)" if motion.kind == "detour" else "quasi-static"
+
+
+def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
+    """Run the ladder for one fixed-duration problem; returns the final Plan (see module)."""
+    prob = planner.problem
+    L = _Ladder(planner, start, goal, hover, T, refine, before)
+    own = planner.guide is not None and _same(start, planner.guide.start) and \
+        _same(goal, planner.guide.goal)
+    guide = planner.guide if own else None
+    if guide is None and planner.path is None and not prob.waypoints and goal is not None:
+        guide = Guide(prob, start, goal, progress=planner.progress)
+        guide.primary = guide.motion("straight")
+        if guide.blocked and prob.solver["init"] != "straight":
+            guide.primary = guide.motion("detour") or guide.primary
+    hess_user = prob.solver["hessian"]
+
+    # 1. the primary guess
+    motion = None
+    if initial is not None:
+        strategy, C0 = "initial plan", initial.coeffs
+        translation = True
+    elif guide is None or prob.solver["init"] == "straight":
+        _, C0 = planner._guess(start, goal, T)
+        strategy, translation = "minimum-snap guess", True
+    else:
+        motion = guide.primary
+        C0, _, how = guide.guess(motion, planner.basis, planner.K, T, planner.N)
+        # the objective-only Hessian only from a straight rigid translation (measured: from
+        # a feasible detour or shape change it left the manifold at the first steps)
+        strategy = f"{_motion_strategy(motion)} ({how})"
+        translation = motion.rigid and motion.kind == "straight"
+    planner.set_scale(C0, start, goal, T)
+    L.note_guess(strategy, planner, C0)
+    x0 = planner._pack(C0, T)
+    h0 = "objective" if (hess_user == "objective" and translation) else "exact"
+    L.attempt(f"{strategy}, {h0} Hessian", planner, x0, h0,
+              max_iter=min(FIRST_CAP, prob.solver["max_iter"]) if h0 == "objective" else None)
+
+    # 2. the exact Hessian from the same guess
+    if h0 == "objective":
+        L.attempt(f"{strategy}, exact Hessian", planner, x0, "exact")
+
+    # 3. obstacles: detour, homotopy, another detour
+    if prob.obstacles and guide is not None:
+        if motion is None or motion.kind == "straight":
+            det = guide.motion("detour") if L.solved is None and L.remaining() > 0 else None
+            if det is not None:
+                C, _, how = guide.guess(det, planner.basis, planner.K, T, planner.N)
+                L.note_guess(_motion_strategy(det), planner, C)
+                L.attempt(f"{_motion_strategy(det)} ({how}), exact Hessian", planner,
+                          planner._pack(C, T), "exact")
+        elif motion.kind == "detour" and guide.straight is not None:
+            C, _, _ = guide.guess(guide.straight, planner.basis, planner.K, T, planner.N)
+            L.note_guess("quasi-static (straight through)", planner, C)
+            hs = "objective" if (guide.straight.rigid and hess_user == "objective") else "exact"
+            L.attempt(f"quasi-static (straight through), {hs} Hessian", planner,
+                      planner._pack(C, T), hs,
+                      max_iter=FIRST_CAP if hs == "objective" else None)
+        if L.solved is None and L.remaining() > 0:
+            _homotopy(L, planner, x0, h0)
+        if L.solved is None and L.remaining() > 0:
+            det = guide.motion("detour", seed=1)
+            if det is not None:
+                C, _, _ = guide.guess(det, planner.basis, planner.K, T, planner.N)
+                L.note_guess("another detour (seed 1)", planner, C)
+                L.attempt("another detour (seed 1, wider margins), exact Hessian", planner,
+                          planner._pack(C, T), "exact")
+
+    # 4. more instants, from the best point so far
+    if L.solved is None and L.remaining() > 0:
+        best = min(L.candidates, key=lambda c: c[0])[1]
+        finer = type(planner)(prob, samples=2 * planner.N, progress=planner.progress,
+                              segments=planner.segments)
+        finer._scale = planner._scale
+        L.attempt(f"{2 * planner.N} instants, exact Hessian", finer,
+                  finer._pack(best.coeffs, T), "exact")
+
+    # 5. more segments, from the guess
+    if L.solved is None and L.remaining() > 0 and planner.path is None:
+        more = type(planner)(prob, progress=planner.progress, segments=planner.segments + 8)
+        more._scale = None
+        if motion is not None:
+            C, _, _ = guide.guess(motion, more.basis, more.K, T, more.N)
+        else:
+            _, C = more._guess(start, goal, T)
+        more.set_scale(C, start, goal, T)
+        L.note_guess(f"{more.segments} segments", more, C)
+        L.attempt(f"{more.segments} segments, exact Hessian", more, more._pack(C, T),
+                  "exact", last=True)
+    return L.result()
+
+
+def _homotopy(L, planner, x0, hessian):
+    """Obstacles (and clearances) grown from HOMOTOPY[0] to full size, warm starts."""
+    fam = planner.param_offsets.get("collision")
+    cons = [c for c in planner.families if c.family == "collision"]
+    if fam is None or not cons:
+        return
+    off, size = fam
+    x, lam = x0, None
+    t0, iters = time.perf_counter(), 0
+    plan = None
+    for s in HOMOTOPY:
+        theta = planner.theta.copy()
+        theta[off:off + size] = cons[0].params(scale=s)
+        if s < 1.0:
+            plan = planner.run(x, L.start, L.goal, L.hover, L.T, hessian, lam=lam,
+                               deadline=L.share(), theta=theta)
+            iters += plan.info["iterations"]
+            if not plan.info["ipopt_success"]:
+                plan.info["solve_time_s"] = time.perf_counter() - t0
+                plan.info["iterations"] = iters
+                plan.info.setdefault("success", False)
+                L._record(f"obstacle homotopy (stopped at size {s:g})", plan)
+                return
+            x, lam = plan.x, plan.lam
+        else:
+            plan = planner.run(x, L.start, L.goal, L.hover, L.T, hessian, lam=lam,
+                               deadline=L.share())
+            iters += plan.info["iterations"]
+            plan = planner.finish(plan, L.start, L.goal, L.hover, L.refine, L.deadline)
+            plan.info["solve_time_s"] = time.perf_counter() - t0
+            plan.info["iterations"] = iters
+            L._record("obstacle homotopy (sizes " + ", ".join(f"{v:g}" for v in HOMOTOPY)
+                      + f"), {hessian} Hessian", plan)
+
+
+def _same(a: dict, b: dict) -> bool:
+    if a is None or b is None:
+        return a is b
+    return set(a) == set(b) and all(np.array_equal(np.asarray(a[q]), np.asarray(b[q]))
+                                    for q in a)

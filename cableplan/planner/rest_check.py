@@ -1,0 +1,128 @@
+"""Limits at rest: is the cable's rest shape for given robot positions acceptable?
+
+Used by the quasi-static initial guess (does the straight motion's sequence of rest shapes hit an
+obstacle?) and by the collision-free front end (its state validity).  A robot configuration is
+valid when the statics converge to a stable shape and that shape meets every limit of the
+problem *tightened by a margin* (:func:`tightened`): a plan of finite speed deviates from its
+rest shapes, so the geometric path keeps room for the dynamics.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from ..equilibrium import Statics, rest_state
+from ..errors import EquilibriumError
+from .constraints import FAMILIES
+
+__all__ = ["RestChecker", "tightened", "MARGINS"]
+
+#: how much the front end tightens each limit (the NLP then uses the true limits)
+MARGINS = {
+    "clearance": 0.03,   # m added to the robots' and the cable's clearances
+    "thrust": 0.10,      # fraction of thrust_max kept free
+    "tilt": np.radians(8.0),  # rad
+    "tension": 3.0,      # tension_min multiplied by this (and at least 2 mN)
+    "separation": 0.03,  # m added to robot_separation_min
+    "floor": 0.03,       # m above the floor
+}
+
+
+def tightened(problem, scale: float = 1.0):
+    """A copy of ``problem`` whose limits are tightened by ``scale`` x :data:`MARGINS`."""
+    m = {k: v * scale for k, v in MARGINS.items()}
+    robots = tuple(dataclasses.replace(
+        r, thrust_max=r.thrust_max * (1.0 - m["thrust"]),
+        tilt_max=max(r.tilt_max - m["tilt"], 0.5 * r.tilt_max)) for r in problem.system.robots)
+    system = dataclasses.replace(problem.system, robots=robots)
+    tmin = max(problem.tension_min * (1.0 + (MARGINS["tension"] - 1.0) * scale),
+               problem.tension_min + 2e-3 * scale)
+    return dataclasses.replace(
+        problem, system=system,
+        clearance_robot=problem.clearance_robot + m["clearance"],
+        clearance_cable=problem.clearance_cable + m["clearance"],
+        tension_min=tmin,
+        floor=None if problem.floor is None else problem.floor + m["floor"],
+        robot_separation_min=(None if problem.robot_separation_min is None
+                              else problem.robot_separation_min + m["separation"]))
+
+
+#: families that constrain a rest shape (body rates are zero at rest)
+_STATIC = ("thrust", "tilt", "tension", "collision", "separation", "floor")
+
+
+class RestChecker:
+    """Rest shapes and their limits for robot configurations of one problem.
+
+    Parameters
+    ----------
+    problem : the Problem.
+    scale : margin scale (0: the problem's own limits; 1: :data:`MARGINS`).
+    """
+
+    def __init__(self, problem, scale: float = 1.0):
+        self.problem = problem
+        self.system = problem.system
+        self.statics = Statics(problem.system)
+        self.names = [r.name for r in problem.system.robots]
+        self.limits = tightened(problem, scale) if scale > 0 else problem
+        fams = [c(self.limits) for c in FAMILIES]
+        self.families = [c for c in fams if c.active and c.family in _STATIC]
+        self.calls = 0
+        # solved shapes, for warm starts from the nearest configuration solved before (OMPL
+        # checks a motion's states in bisection order, and extends trees from old nodes)
+        self._R = np.zeros((0, 3 * len(self.names)))
+        self._P = []
+
+    def _nearest(self, R):
+        if not self._P:
+            return None
+        d = np.abs(self._R - R.ravel()[None]).max(axis=1)
+        i = int(np.argmin(d))
+        if d[i] > 0.3:
+            return None
+        return self._P[i] + (R - self._R[i].reshape(R.shape)).mean(axis=0)[None]
+
+    def _remember(self, R, P):
+        if len(self._P) >= 4096:  # keep the newest half
+            self._R, self._P = self._R[2048:], self._P[2048:]
+        self._R = np.vstack([self._R, R.ravel()[None]])
+        self._P.append(P)
+
+    def shape(self, R: np.ndarray, guess: np.ndarray | None = None):
+        """Rest shape (n, 3) for robot positions R (nR, 3), or None when the statics fail."""
+        R = np.asarray(R, float).reshape(len(self.names), 3)
+        if guess is None:
+            guess = self._nearest(R)
+        try:
+            P = self.statics.solve(dict(zip(self.names, R)), guess=guess, max_iter=40,
+                                   tol=1e-8)
+        except EquilibriumError:
+            if guess is None:
+                return None
+            try:
+                P = self.statics.solve(dict(zip(self.names, R)))
+            except EquilibriumError:
+                return None
+        self._remember(R, P)
+        return P
+
+    def violations(self, P: np.ndarray) -> dict:
+        """{family: (violation, where)} of rest shape(s) P ((n, 3) or (N, n, 3))."""
+        S = rest_state(self.system, P)
+        return {c.family: c.worst(S) for c in self.families}
+
+    def worst(self, P) -> tuple[float, str | None]:
+        """(largest violation in each family's unit, its description); (0, None) when valid."""
+        best = (0.0, None)
+        for v, where in self.violations(P).values():
+            if v > best[0]:
+                best = (v, where)
+        return best
+
+    def valid(self, R) -> bool:
+        """The robots at R (nR, 3) leave a stable rest shape meeting every tightened limit."""
+        self.calls += 1
+        P = self.shape(R)
+        return P is not None and self.worst(P)[0] <= 0.0
