@@ -39,12 +39,15 @@ __all__ = ["REQUIRED_MARGINS", "FAMILY_KEYS", "tightened", "basis_of", "profiles
            "robot_path", "statics_along", "fit_outputs", "make_plan", "check_plan", "clean",
            "margins", "hover_thrusts", "search_duration"]
 
-#: the witness must meet every limit with these margins (beyond the planner's own NLP margins)
+#: the witness must meet every limit with these margins, each larger than the planner's own
+#: NLP margin for that family (planner/constraints/*.py), so the witness's control points are a
+#: feasible point of the planner's NLP
 REQUIRED_MARGINS = {
     "thrust_fraction": 0.03,     # of each robot's [thrust_min, thrust_max] range
     "tilt_deg": 2.0,             # deg below tilt_max
     "tension_factor": 2.0,       # tensions >= 2 tension_min
-    "clearance_m": 0.01,         # m beyond each obstacle clearance
+    "clearance_m": 0.015,        # m beyond each obstacle clearance (the NLP keeps 5 mm, and
+                                 # its smooth box/cylinder distance is up to 6 mm conservative)
     "separation_m": 0.01,        # m beyond robot_separation_min
     "floor_m": 0.01,             # m above the floor
     "body_rate_fraction": 0.10,  # of body_rate_max
