@@ -250,6 +250,12 @@ def test_certificate_checks_are_clean_and_the_duration_binds(family, seed):
     assert all(chk[k] == 0 for k in keys) and chk["finite"]
     tight = witness_plan(tightened(problem), cert).check()
     assert all(tight[k] == 0 for k in keys)
+    # at the planner's own collocation instants, against the tightened limits (recomputed)
+    N = parse_problem(problem).solver["samples"]
+    S = witness_plan(tightened(problem), cert).sample((np.arange(N) + 0.5) / N
+                                                      * cert.duration_s)
+    assert S["tension"].min() >= 2e-3
+    assert all(cert.check_collocation[k] == 0 for k in keys)
     m = cert.margins
     assert m["tension_N"] >= (REQUIRED_MARGINS["tension_factor"] - 1) * 1e-3
     assert m["tilt_rad"] >= math.radians(REQUIRED_MARGINS["tilt_deg"])

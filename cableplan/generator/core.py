@@ -8,9 +8,11 @@ segments as :func:`cableplan.planner.resolve_segments` resolves them for this pr
 rest at the problem's start and goal, whose flatness-map image passes ``Plan.check()`` (the
 dense check of every constraint family, 10x the collocation grid) with zero violation, on the
 problem and on a copy whose every limit is tightened by
-:data:`~cableplan.generator.witness.REQUIRED_MARGINS`, and again on 4000 instants.  Because
-the witness lies in the planner's search space and meets the NLP's own tightened rows with
-room to spare, the NLP is feasible: a planner that reports ``infeasible`` on it is wrong.
+:data:`~cableplan.generator.witness.REQUIRED_MARGINS`, again on 4000 instants, and on the
+tightened copy at the planner's own collocation instants.  Each tightening exceeds the margin
+the NLP adds to its rows (planner/constraints/*.py), so the witness's control points satisfy
+every constraint row of the planner's NLP (default ``solver.samples``): the NLP is feasible,
+and a planner that reports ``infeasible`` on it is wrong.
 
 What it does not prove
 ----------------------
@@ -40,7 +42,8 @@ from .obstacles import (clearance_margin, find_detour, floor_margin, place_obsta
                         straight_penetration)
 from .sampling import Reject, draw_draft
 from .statics import continuation_statics
-from .witness import (REQUIRED_MARGINS, basis_of, check_plan, clean, fit_outputs,
+from .witness import (REQUIRED_MARGINS, basis_of, check_instants, check_plan, clean,
+                      fit_outputs,
                       hover_thrusts, make_plan, margins, robot_path, search_duration,
                       statics_along, tightened)
 
@@ -83,6 +86,8 @@ class Certificate:
         included); > 0 for every obstacle family.
     check : ``Plan.check()`` of the witness on the problem (0 = met, per family).
     check_fine : the same on 4000 instants.  check_tightened : on the tightened problem.
+    check_collocation : the tightened problem at the planner's collocation instants
+        ``(i + 1/2) / solver.samples``.
     margins : smallest margin to each limit on 4000 instants (N, rad, m, rad/s).
     required_margins : :data:`REQUIRED_MARGINS`.
     hover_ratio_min : smallest thrust_max / static hover thrust along the witness path.
@@ -113,6 +118,7 @@ class Certificate:
     check: dict
     check_fine: dict
     check_tightened: dict
+    check_collocation: dict
     margins: dict
     required_margins: dict
     hover_ratio_min: float
@@ -280,7 +286,9 @@ def _attempt(rng, family: str, seed: int, attempt: int, segments: str):
         plan = make_plan(prob, basis, C, T)
         chk, fine = check_plan(plan), check_plan(plan, samples=4000)
         chk_t = check_plan(make_plan(tight, basis, C, T))
-        if not (clean(chk) and clean(fine) and clean(chk_t)):
+        ns = prob.solver["samples"]
+        chk_c = check_instants(make_plan(tight, basis, C, T), (np.arange(ns) + 0.5) / ns)
+        if not (clean(chk) and clean(fine) and clean(chk_t) and clean(chk_c)):
             last = "the final check failed"
             continue
         cert = dict(
@@ -291,7 +299,7 @@ def _attempt(rng, family: str, seed: int, attempt: int, segments: str):
             duration_s=float(T), shortest_passing_duration_s=float(T_pass),
             duration_slack=float(T / T_pass), detour=detour,
             straight_penetration_m=penetration, check=chk, check_fine=fine,
-            check_tightened=chk_t, margins=margins(plan), required_margins=REQUIRED_MARGINS,
+            check_tightened=chk_t, check_collocation=chk_c, margins=margins(plan), required_margins=REQUIRED_MARGINS,
             hover_ratio_min=float((np.array([r.thrust_max for r in prob.system.robots])[None]
                                    / hover_thrusts(prob.system, P_prod)).min()),
             statics_instants=int(tau.size), statics_agreement_m=agreement,

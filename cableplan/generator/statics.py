@@ -18,7 +18,6 @@ from __future__ import annotations
 import numpy as np
 
 from ..equilibrium import equilibrium_from_robots
-from ..errors import EquilibriumError
 
 __all__ = ["continuation_statics"]
 

@@ -36,7 +36,8 @@ from ..planner.nlp import resolve_segments
 from ..problem import rest_positions
 
 __all__ = ["REQUIRED_MARGINS", "FAMILY_KEYS", "tightened", "basis_of", "profiles",
-           "robot_path", "statics_along", "fit_outputs", "make_plan", "check_plan", "clean",
+           "robot_path", "statics_along", "fit_outputs", "make_plan", "check_plan",
+           "check_instants", "clean",
            "margins", "hover_thrusts", "search_duration"]
 
 #: the witness must meet every limit with these margins, each larger than the planner's own
@@ -132,6 +133,20 @@ def make_plan(problem, basis, coeffs, duration) -> Plan:
 def check_plan(plan, samples: int | None = None) -> dict:
     """The dense check (``Plan.check()``, or ``dense_check`` on ``samples`` instants)."""
     return plan.check() if samples is None else dense_check(plan, samples=samples)
+
+
+def check_instants(plan, tau) -> dict:
+    """{family: largest violation} of the plan sampled at normalized instants ``tau`` (N,)
+    (e.g. the planner's collocation instants ``(i + 1/2) / samples``), plus ``finite``."""
+    from ..planner.constraints import FAMILIES
+    S = plan.sample(np.asarray(tau, float) * plan.duration)
+    out = {k: 0.0 for k in FAMILY_KEYS}
+    for cls in FAMILIES:
+        c = cls(plan.problem)
+        if c.active:
+            out[c.family] = float(c.worst(S)[0])
+    out["finite"] = bool(np.all(np.isfinite(S["p"])) and np.all(np.isfinite(S["tension"])))
+    return out
 
 
 def clean(check: dict) -> bool:
