@@ -54,8 +54,8 @@ def run_one(problem_path: str, out_path: str) -> int:
         prob = load_problem(problem_path)
         res["import_and_load_s"] = time.perf_counter() - t0
         try:
-            planner = Planner(prob)
-            res["build_s"] = planner.build_time_s
+            planner = Planner(prob, progress=True)  # per-iteration lines on stderr: the
+            res["build_s"] = planner.build_time_s    # parent reads the last one on a timeout
             plan = planner.solve()
         except InfeasibleError as exc:
             res.update(status=f"infeasible: {exc}", verdict="infeasible", iterations=0,
@@ -102,8 +102,13 @@ def solve_in_subprocess(problem: dict, timeout: float, work: Path, tag: str) -> 
         timed_out = True
     wall = time.perf_counter() - t0
     if timed_out:
-        return {"status": f"timeout after {timeout:g} s", "verdict": "timeout", "wall_s": wall,
-                "iterations": None, "solve_time_s": None, "check": None}
+        last = _last_iteration((err or b"").decode(errors="replace"))
+        where = "" if last is None else (f" (at iteration {last[0]}, infeasibility "
+                                         f"{last[1]:.3g})")
+        return {"status": f"timeout after {timeout:g} s{where}", "verdict": "timeout",
+                "wall_s": wall, "iterations": None if last is None else last[0],
+                "last_infeasibility": None if last is None else last[1],
+                "solve_time_s": None, "check": None}
     try:
         res = json.loads(rfile.read_text())
     except (OSError, ValueError):
@@ -112,6 +117,20 @@ def solve_in_subprocess(problem: dict, timeout: float, work: Path, tag: str) -> 
                "verdict": "error", "iterations": None, "solve_time_s": None, "check": None}
     res["wall_s"] = wall
     return res
+
+
+def _last_iteration(text: str):
+    """(iterations, infeasibility) of the last progress line ``iter N objective F
+    infeasibility V`` in a child's stderr, or None.  N counts IPOPT iterations of the current
+    solve attempt (a refinement or retry restarts it)."""
+    for line in reversed(text.splitlines()):
+        parts = line.split()
+        if len(parts) >= 6 and parts[0] == "iter" and parts[4] == "infeasibility":
+            try:
+                return int(parts[1]) + 1, float(parts[5])
+            except ValueError:
+                return None
+    return None
 
 
 def _pct(values, q):
@@ -147,7 +166,7 @@ def summarize(rows: list, init: str) -> dict:
             verdicts[r["verdict"]] = verdicts.get(r["verdict"], 0) + 1
             c = _status_class(r["status"])
             statuses[c] = statuses.get(c, 0) + 1
-        done = [r for r in fr if r["verdict"] != "timeout"]
+        done = [r for r in fr if r["verdict"] != "timeout"]  # iterations known
         out[fam] = {
             "problems": len(fr), "solved": len(solved),
             "solved_fraction": len(solved) / len(fr) if fr else None,

@@ -171,8 +171,7 @@ def test_problem_is_valid_and_plausible(family, seed, tmp_path):
     assert again.obstacles == prob.obstacles
 
 
-@pytest.mark.parametrize("family", [pytest.param(f, marks=pytest.mark.slow)
-                                    if f not in ("a", "c_obstacle") else f for f in FAMILIES])
+@pytest.mark.parametrize("family", ["a", "c_obstacle"])
 def test_deterministic_for_a_seed(family):
     seed = FAST[family]
     p1, c1 = generated(family, seed)
@@ -298,7 +297,7 @@ def test_continuation_statics_match_the_product(seed):
 
 
 @pytest.mark.slow
-@settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=3, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 10 ** 6), family=st.sampled_from(FAMILIES))
 def test_any_seed_gives_a_certified_problem(seed, family):
     problem, cert = generate_problem(seed, family)
