@@ -214,6 +214,8 @@ def build_parser() -> argparse.ArgumentParser:
     from .sim.montecarlo_cli import register as register_montecarlo
     register_montecarlo(sub)
     from .identify.cli import register as register_identify
+    from .generator.cli import register as register_generate
+    register_generate(sub)
     register_identify(sub)
     return p
 
