@@ -21,6 +21,8 @@ import time
 import casadi as ca
 import numpy as np
 
+from ..plan import dense_check
+
 from .callbacks import Progress
 from .ladder import solve_cold
 
@@ -28,6 +30,7 @@ __all__ = ["solve_free_duration", "SHORTER"]
 
 SHORTER = 0.95  # the shorter check's fraction of the found duration
 SHORTER_CAP = 60  # iterations of the shorter check's solve
+REFINE_ROUNDS = 3  # dense-check rounds that add the exceeded instants to the free NLP
 
 
 def _free_solver(planner, exact: bool = False):
@@ -143,35 +146,10 @@ def solve_free_duration(planner, start, goal, hover, refine):
         plan.info.update(attempts=attempts, duration_search=trials,
                          solve_time_s=time.perf_counter() - t_start)
         return plan
-    best = plan
-    check = None
+    best, check, pl = plan, None, planner
     for _ in range(2):
-        Tf, xf, info, lam = _free_solve(planner, best, start, goal, hover, deadline)
-        attempts.append(info)
-        trials.append({"duration_s": Tf, "feasible": None, "free_nlp": info["status"]})
-        if not info["success"]:
-            break
-        # polish with the exact Hessian from there: the limited-memory run's end point
-        # depends on round-off (compiled or interpreted derivatives); Newton's does not
-        warm = planner._plan(xf, start, goal, Tf, {})
-        warm.lam = lam
-        Tp, xp, infop, _ = _free_solve(planner, warm, start, goal, hover, deadline, exact=True)
-        attempts.append(infop)
-        if infop["success"]:
-            Tf, xf = Tp, xp
-            trials.append({"duration_s": Tf, "feasible": None, "free_nlp": infop["status"]})
-        # the free NLP's point as a plan at its duration: the dense check and refinement
-        cand = planner._plan(xf, start, goal, Tf, {
-            "status": info["status"], "ipopt_success": True, "ipopt_status": info["status"],
-            "iterations": 0, "solve_time_s": 0.0, "objective": float("nan"),
-            "method": "ipopt (free duration)", "hessian": "exact", "warm_start": True})
-        cand.x = xf
-        t0 = time.perf_counter()
-        cand = planner.finish(cand, start, goal, hover, refine, deadline)
-        attempts.append({"strategy": f"dense check at {Tf:.4g} s", "status": cand.info["status"],
-                         "iterations": cand.info["iterations"],
-                         "time_s": time.perf_counter() - t0})
-        if not cand.success:
+        cand, pl = _free_descent(pl, best, start, goal, hover, deadline, attempts, trials)
+        if cand is None:
             break
         best = cand
         # the shorter check: the same shape 5 % faster, then the fixed-duration NLP (capped)
@@ -179,7 +157,7 @@ def solve_free_duration(planner, start, goal, hover, refine):
         if Ts < lo:
             check = {"duration_s": Ts, "feasible": None, "status": "below task.duration.min"}
             break
-        short, att = _fixed(planner, start, goal, hover, Ts, planner._pack(best.coeffs, Ts),
+        short, att = _fixed(pl, start, goal, hover, Ts, pl._pack(best.coeffs, Ts),
                             0, deadline, "shorter check")
         attempts.append(att)
         check = {"duration_s": Ts, "feasible": bool(short.success),
@@ -192,3 +170,55 @@ def solve_free_duration(planner, start, goal, hover, refine):
                      iterations=sum(a.get("iterations", 0) for a in attempts),
                      solve_time_s=time.perf_counter() - t_start)
     return best
+
+
+def _free_descent(pl, best, start, goal, hover, deadline, attempts, trials):
+    """The free-duration NLP from ``best`` (limited-memory, then an exact-Hessian polish),
+    its dense check, and, while a limit is exceeded between collocation instants, the same on
+    a planner with those instants added (warm: the old instants keep their multipliers).
+    Returns (plan or None, the planner of the last round)."""
+    for rnd in range(REFINE_ROUNDS + 1):
+        if rnd == 0:
+            Tf, xf, info, lam = _free_solve(pl, best, start, goal, hover, deadline)
+            attempts.append(dict(info, samples=pl.N))
+            trials.append({"duration_s": Tf, "feasible": None, "free_nlp": info["status"]})
+            if not info["success"]:
+                return None, pl
+            warm = pl._plan(xf, start, goal, Tf, {})
+            warm.lam = lam
+        else:  # after added instants the last point is close: the exact Hessian directly
+            warm = best
+        # polish with the exact Hessian from there: the limited-memory run's end point
+        # depends on round-off (compiled or interpreted derivatives); Newton's does not
+        Tp, xp, infop, lamp = _free_solve(pl, warm, start, goal, hover, deadline, exact=True)
+        attempts.append(dict(infop, samples=pl.N))
+        if infop["success"]:
+            Tf, xf, lam = Tp, xp, lamp
+            trials.append({"duration_s": Tf, "feasible": None, "free_nlp": infop["status"]})
+        elif rnd > 0:
+            return None, pl
+        cand = pl._plan(xf, start, goal, Tf, {
+            "status": "solved", "ipopt_success": True, "ipopt_status": infop["status"],
+            "iterations": 0, "solve_time_s": 0.0, "objective": float("nan"),
+            "method": "ipopt (free duration)", "hessian": "exact", "warm_start": True})
+        cand.x, cand.lam = xf, lam
+        chk = dense_check(cand)
+        cand.info["check"] = chk
+        fam = ("thrust", "tilt", "tension", "collision", "separation", "floor", "body_rate")
+        if chk["finite"] and all(chk[k] <= 0 for k in fam):
+            cand.info.update(success=True, binding=None)
+            return cand, pl
+        exceeded = pl._exceeded_instants(cand)
+        if rnd == REFINE_ROUNDS or exceeded.size == 0:
+            break
+        finer = type(pl)(pl.problem, tau=np.union1d(pl.tau, exceeded), progress=pl.progress,
+                         segments=pl.segments)
+        finer._scale = pl._scale
+        mapped = finer._map_multipliers(pl, lam)
+        best = finer._plan(xf, start, goal, Tf, {})
+        best.lam = mapped
+        attempts.append({"strategy": f"dense check at {Tf:.4g} s: {chk['binding']}; "
+                         f"{exceeded.size} instants added", "status": "refine",
+                         "iterations": 0, "time_s": 0.0})
+        pl = finer
+    return None, pl

@@ -619,17 +619,30 @@ class Planner:
         ok = plan.info.get("ipopt_success", False)
         if ok and violated and refine > 0 and (deadline is None
                                                or time.perf_counter() < deadline):
-            # twice as many instants, plus those of the dense grid where a row of the NLP
-            # (with its margin) is exceeded: a narrow peak between instants (seen: a 40 ms
-            # body-rate peak between instants 19 ms apart) gets an instant of its own
-            N2 = 2 * self.N
-            tau2 = np.union1d((np.arange(N2) + 0.5) / N2, self._exceeded_instants(plan))
+            exceeded = self._exceeded_instants(plan)
+            lam = getattr(plan, "lam", None)
+            if lam is not None and exceeded.size and not plan.info.get("refined_warm"):
+                # first, the same instants plus those of the dense grid where a row of the NLP
+                # (with its margin) is exceeded, warm-started from the solution's multipliers
+                # (the old instants' rows keep theirs): a few iterations when the violation is
+                # a narrow peak (measured: c1_min_time's 6.27 rad/s body-rate peak)
+                tau2 = np.union1d(self.tau, exceeded)
+                warm = True
+            else:
+                # twice as many instants plus the exceeded ones, cold: a narrow peak between
+                # instants (seen: a 40 ms body-rate peak between instants 19 ms apart) gets
+                # an instant of its own
+                N2 = 2 * self.N
+                tau2 = np.union1d((np.arange(N2) + 0.5) / N2, exceeded)
+                warm = False
             finer = Planner(self.problem, tau=tau2, progress=self.progress,
                             segments=self.segments)
             finer._scale = self._scale
             x0 = finer._pack(plan.coeffs, plan.duration)
+            lam2 = finer._map_multipliers(self, lam) if warm else None
             fp = finer.run(x0, start, goal, hover, plan.duration, plan.info["hessian"],
-                           deadline=deadline)
+                           lam=lam2, deadline=deadline)
+            fp.info["refined_warm"] = warm
             fp = finer.finish(fp, start, goal, hover, refine - 1, deadline)
             fp.info["solve_time_s"] += plan.info["solve_time_s"]
             fp.info["iterations"] += plan.info["iterations"]
@@ -649,6 +662,20 @@ class Planner:
             plan.info.update(success=False)
         plan.info["binding"] = chk["binding"] if not plan.info["success"] else None
         return plan
+
+    def _map_multipliers(self, coarse, lam):
+        """(lam_x, lam_g) of ``coarse``'s solution on this planner's instants (a superset of
+        coarse's): the shared instants keep their rows' multipliers, the new ones start at 0."""
+        lam_x, lam_g = lam
+        m = coarse.m
+        out = np.zeros(self.ng)
+        idx = np.searchsorted(self.tau, coarse.tau)
+        if not np.allclose(self.tau[np.clip(idx, 0, self.N - 1)], coarse.tau, atol=1e-12):
+            return None
+        G = np.asarray(lam_g[:m * coarse.N]).reshape(coarse.N, m)
+        out[:m * self.N].reshape(self.N, m)[idx] = G
+        out[m * self.N:] = lam_g[m * coarse.N:]  # waypoint rows, same order
+        return np.asarray(lam_x, float), out
 
     def _solve_warm(self, start, goal, hover, T, refine) -> Plan:
         """A warm re-solve: SQP from the previous primal-dual solution; IPOPT (warm) if it
