@@ -113,7 +113,8 @@ class _Space:
         return np.append(lo + spread, 0.0), np.append(hi - spread, self.D)
 
 
-def _search_inprocess(problem, R0, R1, time_limit, seed, scale, kind="formation"):
+def _search_inprocess(problem, R0, R1, time_limit, seed, scale, kind="formation",
+                      planner="RRTConnect"):
     from ompl import base as ob
     from ompl import geometric as og
     from ompl import util as ou
@@ -149,7 +150,12 @@ def _search_inprocess(problem, R0, R1, time_limit, seed, scale, kind="formation"
     ssu.setStartAndGoalStates(start, goal)
     si = ssu.getSpaceInformation()
     si.setStateValidityCheckingResolution(RESOLUTION / max(space.getMaximumExtent(), 1e-9))
-    ssu.setPlanner(og.RRTConnect(si))
+    if planner == "RRTConnect":
+        ssu.setPlanner(og.RRTConnect(si))
+    else:
+        pdef = ssu.getProblemDefinition()
+        pdef.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
+        ssu.setPlanner(getattr(og, planner)(si))
     t0 = time.perf_counter()
     solved = ssu.solve(float(time_limit))
     exact = bool(solved) and ssu.haveExactSolutionPath()
@@ -159,11 +165,47 @@ def _search_inprocess(problem, R0, R1, time_limit, seed, scale, kind="formation"
         ssu.simplifySolution(min(1.0, 0.25 * time_limit))
         p = ssu.getSolutionPath()
         qs = [[p.getState(i)[j] for j in range(dim)] for i in range(p.getStateCount())]
-        out.update(path=np.array([space_def.robots(q) for q in qs]), status="found")
+        raw = np.array([space_def.robots(q) for q in qs])
+        out.update(path=tighten(checker, raw), status="found")
         del p
     out.update(time_s=time.perf_counter() - t0, checks=checker.calls)
     del start, goal, si, ssu, space, b
     return out
+
+
+def _motion_valid(checker, A, B, step=RESOLUTION) -> bool:
+    n = max(1, int(np.ceil(np.abs(B - A).max() / step)))
+    return all(checker.valid(A + (B - A) * (k / n)) for k in range(1, n + 1))
+
+
+def tighten(checker, path: np.ndarray, vertices: int = 16, rounds: int = 12) -> np.ndarray:
+    """Pull a valid path (M, nR, 3) taut, as an elastic band: resampled to ``vertices``
+    vertices, each interior vertex moved toward its neighbours' midpoint by the largest of 1,
+    1/2, 1/4, 1/8 of the way that keeps the vertex and both its motions valid, ``rounds``
+    times.  The path stays in its homotopy class (it never
+    jumps an obstacle) and comes out about as short as that class allows: RRT-Connect's
+    detours are valid but far from taut (measured: c1 round a sphere at the cable's height,
+    the centroid 0.34 m aside, where 0.13 m of lift was enough), and the NLP's iterations grow
+    with the distance of its guess from the optimum."""
+    P = resample(path, max(np.abs(path[-1] - path[0]).max(), 1e-3) / (vertices - 1))
+    if len(P) < 3:
+        return P
+    for rnd in range(rounds):
+        moved = False
+        for i in range(1, len(P) - 1):
+            target = 0.5 * (P[i - 1] + P[i + 1])
+            d = target - P[i]
+            if np.abs(d).max() < 2e-3:
+                continue
+            for a in (1.0, 0.5, 0.25, 0.125):
+                c = P[i] + a * d
+                if checker.valid(c) and _motion_valid(checker, P[i - 1], c) and \
+                        _motion_valid(checker, c, P[i + 1]):
+                    P[i], moved = c, True
+                    break
+        if not moved:
+            break
+    return P
 
 
 def _child(conn, args):

@@ -75,15 +75,18 @@ class Guide:
         t = time.perf_counter()
         self.straight = Motion(problem, self.P0, self.P1)
         own = RestChecker(problem, scale=0.0)
-        if problem.obstacles:
-            S = self.straight.at(np.linspace(0, 1, 101))
-            self.blocked = _deeply_blocked(problem, S)
-            self.straight_violation = own.worst(S)
-        else:
-            self.blocked = False
-            self.straight_violation = (0.0, None)
+        S = self.straight.at(np.linspace(0, 1, 101))
+        viol = own.violations(S)
+        self.straight_violation = own.worst(S)
+        # the detour first: an obstacle entered deeply, or another limit broken at rest on
+        # the way (a chain swinging round its anchor through the floor, a segment gone
+        # slack, a robot's hover thrust or tilt over its limit)
+        others = any(v > 0 for fam, (v, _) in viol.items() if fam != "collision")
+        self.blocked = others or (bool(problem.obstacles) and _deeply_blocked(problem, S))
+        self.detour_useful = self.blocked or viol.get("collision", (0.0, None))[0] > 0
         self.log.append(("straight motion", time.perf_counter() - t,
-                         "blocked by an obstacle" if self.blocked else "clear"))
+                         f"blocked: {self.straight_violation[1]}" if self.blocked else
+                         "clear"))
 
     def motion(self, kind: str = "straight", seed: int = 0, time_limit: float = 5.0):
         """The straight motion, or a detour from the front end (None when it finds none)."""

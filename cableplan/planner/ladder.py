@@ -167,10 +167,12 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
     else:
         motion = guide.primary
         C0, _, how = guide.guess(motion, planner.basis, planner.K, T, planner.N)
-        # the objective-only Hessian only from a straight rigid translation (measured: from
-        # a feasible detour or shape change it left the manifold at the first steps)
+        # the objective-only Hessian first when every rest shape on the way is the start's
+        # moved rigidly (c1 straight: 12 iterations; round a sphere on the front end's taut
+        # path: 54); from a shape change it left the manifold at the first steps (an anchored
+        # order-12 chain), so those start with the exact Hessian
         strategy = f"{_motion_strategy(motion)} ({how})"
-        translation = motion.rigid and motion.kind == "straight"
+        translation = motion.rigid
     planner.set_scale(C0, start, goal, T)
     L.note_guess(strategy, planner, C0)
     x0 = planner._pack(C0, T)
@@ -182,15 +184,21 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
     if h0 == "objective":
         L.attempt(f"{strategy}, exact Hessian", planner, x0, "exact")
 
-    # 3. obstacles: detour, homotopy, another detour
-    if prob.obstacles and guide is not None:
+    # 3. obstacles (or another limit broken at rest on the straight way): detour, homotopy,
+    # another detour
+    if guide is not None and guide.detour_useful:
         if motion is None or motion.kind == "straight":
             det = guide.motion("detour") if L.solved is None and L.remaining() > 0 else None
             if det is not None:
                 C, _, how = guide.guess(det, planner.basis, planner.K, T, planner.N)
                 L.note_guess(_motion_strategy(det), planner, C)
-                L.attempt(f"{_motion_strategy(det)} ({how}), exact Hessian", planner,
-                          planner._pack(C, T), "exact")
+                hd = "objective" if (det.rigid and hess_user == "objective") else "exact"
+                L.attempt(f"{_motion_strategy(det)} ({how}), {hd} Hessian", planner,
+                          planner._pack(C, T), hd,
+                          max_iter=FIRST_CAP if hd == "objective" else None)
+                if hd == "objective":
+                    L.attempt(f"{_motion_strategy(det)} ({how}), exact Hessian", planner,
+                              planner._pack(C, T), "exact")
         elif motion.kind == "detour" and guide.straight is not None:
             C, _, _ = guide.guess(guide.straight, planner.basis, planner.K, T, planner.N)
             L.note_guess("quasi-static (straight through)", planner, C)
@@ -198,7 +206,7 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
             L.attempt(f"quasi-static (straight through), {hs} Hessian", planner,
                       planner._pack(C, T), hs,
                       max_iter=FIRST_CAP if hs == "objective" else None)
-        if L.solved is None and L.remaining() > 0:
+        if L.solved is None and L.remaining() > 0 and prob.obstacles:
             _homotopy(L, planner, x0, h0)
         if L.solved is None and L.remaining() > 0:
             det = guide.motion("detour", seed=1)

@@ -1,0 +1,94 @@
+"""The collision-free front end (OMPL): its paths clear the obstacle at rest, checked here with
+an independent sphere distance and a cold statics solve at every centimetre; same seed, same
+path; and the cold solve of the blocked problem starts from it."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cableplan.equilibrium import equilibrium_from_robots
+from cableplan.planner import Planner, frontend
+from cableplan.planner.rest_check import RestChecker
+from cableplan.problem import parse_problem, rest_positions
+
+pytestmark = pytest.mark.skipif(not frontend.available(), reason="OMPL not installed")
+
+SPHERE = {"center": [0.8, 0.0, 0.6216], "radius": 0.08}  # at the lowest points' height
+C1_BLOCKED = {
+    "name": "c1_sphere_low",
+    "cable": {"points": 6, "mass": 1.16e-3,
+              "rest_length": [0.1950, 0.1942, 0.1827, 0.1943, 0.1977],
+              "stiffness": [11.312, 5.411, 15.519, 7.008, 14.477], "damping": 0.002},
+    "robots": [{"name": "cf1", "point": 1, "mass": 0.032, "thrust_max": 0.6,
+                "thrust_min": 0.05, "tilt_max_deg": 35, "body_rate_max": 10.0},
+               {"name": "cf2", "point": 6, "mass": 0.032, "thrust_max": 0.6,
+                "thrust_min": 0.05, "tilt_max_deg": 35, "body_rate_max": 10.0}],
+    "task": {"duration": 5.0,
+             "start": {"robots": {"cf1": [0.0, -0.2, 1.0], "cf2": [0.0, 0.2, 1.0]}},
+             "goal": {"robots": {"cf1": [1.6, -0.2, 1.0], "cf2": [1.6, 0.2, 1.0]}}},
+    "constraints": {"tension_min": 0.001, "floor": 0.0, "robot_separation_min": 0.25,
+                    "clearance": {"robot": 0.10, "cable": 0.02},
+                    "obstacles": [dict(type="sphere", **SPHERE)]},
+}
+
+
+@pytest.fixture(scope="module")
+def blocked():
+    prob = parse_problem(C1_BLOCKED)
+    P0, P1 = rest_positions(prob, prob.start), rest_positions(prob, prob.goal)
+    R0, R1 = P0[[0, 5]], P1[[0, 5]]
+    res = frontend.search(prob, R0, R1, time_limit=10.0, seed=0)
+    return prob, R0, R1, res
+
+
+def _clearance(prob, P):
+    """Smallest distance to the sphere minus the clearance, over points and segment samples."""
+    c, r = np.asarray(SPHERE["center"]), SPHERE["radius"]
+    d = np.linalg.norm(P - c, axis=1) - r
+    cl = np.array([prob.clearance_robot if i in (0, 5) else prob.clearance_cable
+                   for i in range(6)])
+    seg = np.concatenate([(1 - f) * P[:-1] + f * P[1:] for f in np.linspace(0, 1, 11)])
+    return min(float((d - cl).min()),
+               float((np.linalg.norm(seg - c, axis=1) - r - prob.clearance_cable).min()))
+
+
+def test_straight_motion_is_blocked_and_the_path_clears_the_sphere(blocked):
+    prob, R0, R1, res = blocked
+    chk = RestChecker(prob, 0.0)
+    straight = R0[None] + np.linspace(0, 1, 41)[:, None, None] * (R1 - R0)[None]
+    assert min(_clearance(prob, chk.shape(R)) for R in straight) < -0.05  # deep inside
+    assert res["status"] == "found", res
+    path = res["path"]
+    np.testing.assert_allclose(path[0], R0)
+    np.testing.assert_allclose(path[-1], R1)
+    for R in frontend.resample(path, 0.01):
+        P = equilibrium_from_robots(prob.system, {"cf1": R[0], "cf2": R[1]}, None)
+        assert _clearance(prob, P) >= 0.0
+        assert prob.system.tensions(P).min() >= prob.tension_min
+
+
+def test_same_seed_same_path(blocked):
+    prob, R0, R1, res = blocked
+    again = frontend.search(prob, R0, R1, time_limit=10.0, seed=0)
+    np.testing.assert_array_equal(again["path"], res["path"])
+
+
+def test_smoothing_keeps_the_ends_and_shortens(blocked):
+    _, R0, R1, res = blocked
+    sm = frontend.smooth_path(res["path"], 0.2)
+    np.testing.assert_allclose(sm[0], R0)
+    np.testing.assert_allclose(sm[-1], R1)
+    length = lambda p: np.abs(np.diff(p, axis=0)).max(axis=(1, 2)).sum()  # noqa: E731
+    assert length(sm) <= length(frontend.resample(res["path"], 0.01)) + 1e-9
+
+
+def test_blocked_problem_starts_from_the_detour_and_solves():
+    d = dict(C1_BLOCKED, solver={"compile": False})
+    pl = Planner(parse_problem(d))
+    assert pl.guide.blocked and pl.guide.primary.kind == "detour"
+    plan = pl.solve()
+    assert plan.success, plan.status
+    assert plan.info["attempts"][0]["strategy"].startswith("quasi-static detour")
+    S = plan.sample(np.linspace(0, plan.duration, 1500))
+    prob = pl.problem
+    assert min(_clearance(prob, P) for P in S["p"]) >= -1e-6

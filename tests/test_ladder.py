@@ -1,0 +1,95 @@
+"""Verdicts and the recovery ladder: proven infeasible, not found, feasible but not optimal.
+
+Every verdict is checked against the problem's own physics: a proof names a limit the rest
+state really breaks (recomputed here from the statics), a ``not_found`` reports the violation of
+the best candidate the ladder looked at (never a diverged iterate's), a fallback plan meets every
+limit on an independent dense evaluation.
+"""
+from __future__ import annotations
+
+import copy
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import yaml
+
+from cableplan.equilibrium import rest_state
+from cableplan.errors import InfeasibleError
+from cableplan.planner import Planner
+from cableplan.problem import parse_problem, rest_positions
+
+ANCHORED = {
+    "name": "a4", "cable": {"points": 4, "mass": 0.004, "rest_length": 0.15,
+                            "stiffness": 10.0, "damping": 0.002,
+                            "anchor": {"position": [0, 0, 0], "rest_length": 0.15,
+                                       "stiffness": 10.0}},
+    "robots": [{"name": "r4", "point": 4, "mass": 0.032, "thrust_max": 0.6}],
+    "task": {"duration": 6.0, "start": {"robots": {"r4": [0.35, -0.2, 0.4]}},
+             "goal": {"robots": {"r4": [0.35, 0.2, 0.4]}}},
+    "constraints": {"tension_min": 0.001}}
+
+
+def _problem(**edits):
+    d = copy.deepcopy(ANCHORED)
+    for path, v in edits.items():
+        node = d
+        keys = path.split(".")
+        for k in keys[:-1]:
+            node = node[int(k)] if isinstance(node, list) else node.setdefault(k, {})
+        node[keys[-1]] = v
+    return d
+
+
+def test_infeasible_is_a_proof_the_rest_state_breaks_the_limit(tmp_path):
+    d = _problem(**{"robots.0.thrust_max": 0.3})
+    prob = parse_problem(d)
+    # independently: the hover thrust of the start rest state
+    P = rest_positions(prob, prob.start)
+    hover = rest_state(prob.system, P)["robots"]["r4"]["thrust"][0]
+    assert hover > 0.3
+    with pytest.raises(InfeasibleError, match="thrust_max of r4"):
+        Planner(prob).solve()
+    f = tmp_path / "p.yaml"
+    f.write_text(yaml.safe_dump(d))
+    r = subprocess.run([sys.executable, "-m", "cableplan", "solve", str(f), "--out",
+                        str(tmp_path / "out"), "--quiet"], capture_output=True, text=True)
+    assert r.returncode == 3, r.stderr
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert s["verdict"] == "infeasible" and s["attempts"] == []
+    assert "thrust_max of r4" in s["proof"] and f"{hover:.4g}" in s["proof"]
+
+
+def test_not_found_reports_the_best_candidate_not_a_diverged_iterate():
+    # a body-rate limit no motion of 6 s can meet (nothing to prove at rest, where it is 0)
+    prob = parse_problem(_problem(**{"robots.0.body_rate_max": 0.002,
+                                     "solver.time_limit": 6.0}))
+    plan = Planner(prob).solve()
+    assert not plan.success and plan.info["verdict"] == "not_found"
+    assert plan.status.startswith("not found") and "body_rate_max of r4" in plan.status
+    att = plan.info["attempts"]
+    assert len(att) >= 2 and all({"strategy", "status", "iterations", "time_s"} <= set(a)
+                                 for a in att)
+    # the figure reported is the best candidate's: no larger than any attempt's, and sane
+    w = plan.info["check"]["body_rate"]
+    assert np.isfinite(w) and w < 1.0
+    scores = [a["violation"] for a in att if a.get("violation") is not None]
+    S = plan.sample(np.linspace(0, plan.duration, 2000))
+    omega = np.linalg.norm(S["robots"]["r4"]["omega"], axis=1).max()
+    assert omega - 0.002 == pytest.approx(w, rel=0.05)
+    assert w / 0.1 <= min(scores) + 1e-9
+
+
+def test_a_feasible_guess_is_returned_when_no_solver_converges():
+    prob = parse_problem(_problem(**{"solver.time_limit": 0.05}))
+    plan = Planner(prob).solve()
+    assert plan.success and plan.info["verdict"] == "solved"
+    assert plan.info["optimal"] is False and "not optimal" in plan.status
+    # independently of the planner's own check: every limit on a dense grid
+    S = plan.sample(np.linspace(0, plan.duration, 3000))
+    assert S["tension"].min() >= prob.tension_min
+    th = S["robots"]["r4"]["thrust"]
+    assert th.max() <= 0.6 and th.min() >= 0.0
+    assert S["robots"]["r4"]["tilt"].max() <= np.radians(45)
