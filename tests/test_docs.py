@@ -174,6 +174,110 @@ def test_every_summary_json_key_is_documented():
     assert not missing, f"summary.json keys not in docs/cli.md: {missing}"
 
 
+def _table_cells(section: str) -> set[str]:
+    """Every comma-separated name in the backticked first cells of a section's table rows."""
+    cells = re.findall(r"^\| `([^`|]+)` \|", section, re.M)
+    return {c.strip() for cell in cells for c in cell.split(",")}
+
+
+def _subsection(doc: str, heading: str) -> str:
+    m = re.search(rf"^#+ {re.escape(heading)}\n(.*?)(?=^#|\Z)", doc, re.S | re.M)
+    assert m, f"docs/cli.md has no heading {heading!r}"
+    return m.group(1)
+
+
+def test_every_robot_csv_column_is_documented():
+    from cableplan.export.csv import ROBOT_COLUMNS
+    cells = _table_cells(_subsection(CLI_DOC.read_text(), "`robots/NAME.csv`"))
+    missing = [c for c in ROBOT_COLUMNS if c not in cells]
+    assert not missing, f"robots/NAME.csv columns not in docs/cli.md: {missing}"
+
+
+def test_every_environment_variable_is_documented():
+    """Every CABLEPLAN_* name the package reads is a row of the environment table."""
+    names = set()
+    for f in (ROOT / "cableplan").rglob("*.py"):
+        names |= set(re.findall(r"\bCABLEPLAN_[A-Z][A-Z0-9_]*", f.read_text()))
+    assert "CABLEPLAN_SIM_COMPILE" in names and "CABLEPLAN_CACHE" in names
+    sec = re.search(r"^## Environment variables\n(.*?)(?=^## |\Z)", CLI_DOC.read_text(),
+                    re.S | re.M)
+    assert sec, "docs/cli.md has no section '## Environment variables'"
+    missing = sorted(n for n in names if f"| `{n}` |" not in sec.group(1))
+    assert not missing, f"environment variables not in docs/cli.md: {missing}"
+
+
+@pytest.fixture(scope="module")
+def sim_runs(tmp_path_factory):
+    """A short real ``simulate`` and ``montecarlo`` of a plan: what they write, read back."""
+    from cableplan.plan import load_plan
+    from test_sim_output import _make_plan_dir
+    d, _ = _make_plan_dir(tmp_path_factory.mktemp("docs_sim"), duration=1.0, dx=0.2)
+    for argv in (["simulate", str(d), "--t-end", "0.2", "--no-plots", "--quiet"],
+                 ["montecarlo", str(d), "--samples", "2", "--workers", "1", "--t-end", "0.2",
+                  "--no-plots", "--quiet"]):
+        code, _, err = run_main(argv)
+        assert code == 0, err
+    with open(d / "sim" / "trajectory.csv") as f:
+        traj = f.readline().strip().split(",")
+    with open(d / "montecarlo" / "samples.csv") as f:
+        samples = f.readline().strip().split(",")
+    robots = [r.name for r in load_plan(d).system.robots]
+    return {"sim": json.loads((d / "sim" / "summary.json").read_text()), "traj": traj,
+            "mc": json.loads((d / "montecarlo" / "summary.json").read_text()),
+            "samples": samples, "robots": robots}
+
+
+def test_every_sim_summary_key_is_documented(sim_runs):
+    """The keys (and the settings' keys) of a real sim/summary.json are rows of its tables."""
+    sec = _subsection(CLI_DOC.read_text(), "`sim/summary.json`")
+    top, _, settings = sec.partition("\n`settings`:\n")
+    assert settings, "no `settings`: table under sim/summary.json"
+    s = sim_runs["sim"]
+    missing = sorted(k for k in s if f"| `{k}` |" not in top)
+    missing += sorted(f"settings.{k}" for k in s["settings"] if f"| `{k}` |" not in settings)
+    assert not missing, f"sim/summary.json keys not in docs/cli.md: {missing}"
+
+
+def test_every_trajectory_column_is_documented(sim_runs):
+    """Each column of a real trajectory.csv, robot names written NAME and numbers generic."""
+    cells = _table_cells(_subsection(CLI_DOC.read_text(), "`trajectory.csv`"))
+    names = sorted(sim_runs["robots"], key=len, reverse=True)
+    missing = []
+    for col in sim_runs["traj"]:
+        g = col
+        for nm in names:
+            if g.startswith(nm + "_"):
+                g = "NAME" + g[len(nm):]
+                break
+        g = re.sub(r"^ref_p\d+_", "ref_pQ_", g)
+        g = re.sub(r"^p\d+_", "p1_", g)
+        g = re.sub(r"^tension_[1-9]\d*$", "tension_1", g)
+        if g not in cells:
+            missing.append(col)
+    assert not missing, f"trajectory.csv columns not in docs/cli.md: {missing}"
+
+
+def test_every_montecarlo_summary_key_and_column_is_documented(sim_runs):
+    """The keys of a real montecarlo/summary.json (its settings' and simulate options' keys in
+    the settings row) and the columns of its samples.csv are in their tables."""
+    from cableplan.sim.montecarlo import SPREAD_KEYS
+    doc = CLI_DOC.read_text()
+    sec = _subsection(doc, "`montecarlo/summary.json`")
+    s = sim_runs["mc"]
+    missing = sorted(k for k in s if f"| `{k}` |" not in sec)
+    row = re.search(r"^\| `settings` \|.*$", sec, re.M)
+    assert row
+    nested = set(s["settings"]) | set(s["settings"]["simulate_options"])
+    missing += sorted(f"settings.{k}" for k in nested if f"`{k}`" not in row.group(0))
+    cells = _table_cells(_subsection(doc, "`samples.csv`"))
+    for col in sim_runs["samples"]:
+        key, _, idx = col.rpartition("_")
+        g = f"{key}_1" if key in SPREAD_KEYS and idx.isdigit() else col
+        if g not in cells:
+            missing.append(f"samples.csv {col}")
+    assert not missing, f"montecarlo keys/columns not in docs/cli.md: {missing}"
+
+
 # -- --version, python -m cableplan ----------------------------------------------------------
 def test_version_comes_from_the_package_metadata():
     import cableplan
