@@ -1,10 +1,12 @@
-"""The ``cableplan simulate`` subcommand (SPEC section 2).
+"""The ``cableplan simulate`` subcommand (every option is documented in docs/cli.md).
 
 ``cableplan simulate DIR [--cable OTHER.yaml] [--feedback integral] [--ki K] ...`` loads the plan
 in DIR (``cableplan.plan.load_plan``), flies it in closed loop and writes DIR/sim/ (see
 :func:`cableplan.sim.output.write_sim`).  ``--setpoints fullstate|poly`` flies the exported
 files through the firmware's controller instead of the plan's exact feed-forward
-(:mod:`cableplan.sim.setpoints`).  Wire it in with ``register(subparsers)``.
+(:mod:`cableplan.sim.setpoints`).  :func:`add_run_options` and :func:`run_options` are the
+options of a simulated run, shared with ``cableplan montecarlo``.  Wire it in with
+``register(subparsers)``.
 """
 from __future__ import annotations
 

@@ -2,9 +2,10 @@
 
 A sample i is a true cable whose every stiffness, mass, rest length and damping is the base
 cable's (the planned one, or ``--cable``) times an independent factor drawn uniformly in its
-range (``[1 - REL, 1 + REL]`` per segment / per point; SPEC section 6), flown with the same
-simulation options.  Everything a sample draws comes from ``SeedSequence([seed, i])``: its
-factors from one child, its simulation seed (noise, gusts) from the other.  A sample is a pure
+range (``[1 - REL, 1 + REL]`` or ``[LO, HI]``, per segment / per point; docs/cli.md), flown
+with the same simulation options.  Everything a sample draws comes from
+``SeedSequence([seed, i])``: its factors from one child, its simulation seed (noise, gusts)
+from the other.  A sample is a pure
 function of (plan, options, seed, i), so the numbers do not depend on the engine, the number
 of workers or the order in which samples finish.
 
@@ -31,7 +32,7 @@ __all__ = ["SPREAD_KEYS", "DEFAULT_SPREAD", "MonteCarloSpec", "sample_factors", 
            "plan_payload", "run_local", "run_dask", "summarize_samples", "CSV_TAIL"]
 
 SPREAD_KEYS = ("stiffness", "mass", "rest_length", "damping")
-#: SPEC section 6's example: relative half-widths
+#: the default relative half-widths of the factors (``--spread``)
 DEFAULT_SPREAD = {"stiffness": 0.3, "mass": 0.3, "rest_length": 0.05, "damping": 0.5}
 #: the per-sample result columns of samples.csv (after the factors)
 CSV_TAIL = ("output_rms_m", "output_max_m", "min_tension_N", "diverged", "slack_total_s",
@@ -290,7 +291,7 @@ def _pct(vals) -> dict:
 
 def summarize_samples(rows: list, spec: MonteCarloSpec, spread: dict, engine: str,
                       workers: int, wall: float, settings: dict | None = None) -> dict:
-    """summary.json of a run (SPEC section 6 keys first)."""
+    """summary.json of a run (its keys are documented in docs/cli.md)."""
     n = len(rows)
     div = [r for r in rows if r["diverged"]]
     ok = [r for r in rows if not r["diverged"]]

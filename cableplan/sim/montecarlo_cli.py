@@ -1,4 +1,4 @@
-"""The ``cableplan montecarlo`` subcommand (SPEC sections 2 and 6).
+"""The ``cableplan montecarlo`` subcommand (options and files documented in docs/cli.md).
 
 ``cableplan montecarlo DIR --samples N [--spread KEY=REL,...] [--seed S] [--workers K]
 [--scheduler ADDRESS] [simulate's options]`` flies the plan in DIR over N sampled true cables
@@ -27,8 +27,8 @@ def parse_spread(text: str | None) -> tuple:
     """(spread {key: REL or [lo, hi]}, ranges {key: (lo, hi)}) from ``KEY=REL,...``.
 
     REL in [0, 1) gives the factor range [1 - REL, 1 + REL]; ``KEY=LO:HI`` (0 < LO <= HI)
-    gives [LO, HI].  Keys not given keep SPEC's defaults (stiffness 0.3, mass 0.3,
-    rest_length 0.05, damping 0.5); ``KEY=0`` fixes one.
+    gives [LO, HI].  Keys not given keep the defaults (:data:`DEFAULT_SPREAD`:
+    stiffness 0.3, mass 0.3, rest_length 0.05, damping 0.5); ``KEY=0`` fixes one.
     """
     spread = dict(DEFAULT_SPREAD)
     if text:

@@ -1,5 +1,5 @@
-"""What ``cableplan simulate`` writes (SPEC section 4): DIR/sim/summary.json, trajectory.csv,
-figures and, on request, an animation."""
+"""What ``cableplan simulate`` writes: DIR/sim/summary.json, trajectory.csv, figures and, on
+request, an animation (every column and key is documented in docs/cli.md)."""
 from __future__ import annotations
 
 import io
