@@ -51,8 +51,12 @@ def test_compile_then_reuse_without_building(cache):
 def test_background_compile(cache):
     out = compiled.compile_functions("t", _functions, key="bg", names=["tiny_sq"], wait=False)
     assert out["pending"]
-    _wait(lambda: (cache / out["library"].split("/")[-1]).is_file())
-    assert not compiled.building(compiled.Path(out["library"]))
+    lib = compiled.Path(out["library"])
+    # the library appears (mv), then the shell removes its lock and build folder: wait for
+    # both (under load the second step lags; asserting in between was a race)
+    _wait(lambda: lib.is_file() and not compiled.building(lib)
+          and sorted(p.name for p in cache.iterdir()) == [lib.name])
+    assert not compiled.building(lib)
     done = compiled.compile_functions("t", _functions, key="bg", names=["tiny_sq"], wait=False)
     assert "pending" not in done and float(done["tiny_sq"]([1, 0, 0])) == pytest.approx(
         1 + np.sin(1.0))
