@@ -167,7 +167,10 @@ class Guide:
             return base, 0.0
         t = time.perf_counter()
         best = None
+        budget = GUIDE_SHARE * float(self.problem.solver["time_limit"])
         for seg in _segment_candidates(self.problem, order, base):
+            if best is not None and time.perf_counter() - t > budget:
+                break
             C, score, how = self.guess(motion, BSplineBasis(degree, seg), order, duration,
                                        samples)
             if best is None or score < best[1]:
@@ -184,6 +187,8 @@ class Guide:
 #: then the detour is tried first.  Shallower, the NLP pushes the cable out in a few
 #: iterations (the shipped c1: 17 % of the sphere's radius, 12 iterations from straight).
 DEEP = 0.3
+#: share of solver.time_limit the segment choice may spend on guesses
+GUIDE_SHARE = 0.15
 
 
 def _deeply_blocked(problem, shapes) -> bool:

@@ -46,7 +46,12 @@ class _Ladder:
         self.start, self.goal, self.hover, self.T = start, goal, hover, T
         self.refine = refine
         self.t0 = time.perf_counter()
-        self.deadline = self.t0 + float(self.problem.solver["time_limit"])
+        # the guide's preparation (front end, segment choice) when the planner was built
+        # counts against the first cold solve's budget
+        spent = getattr(planner, "_unbilled_s", 0.0)
+        planner._unbilled_s = 0.0
+        self.deadline = self.t0 + max(float(self.problem.solver["time_limit"]) - spent,
+                                      0.05 * float(self.problem.solver["time_limit"]))
         self.attempts = []
         self.candidates = []  # (score, plan, strategy): every plan looked at
         self.solved = None

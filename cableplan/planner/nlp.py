@@ -107,6 +107,7 @@ class Planner:
               and not problem.waypoints):
             self._prepare_guide()
         self.guide_time_s = time.perf_counter() - t0
+        self._unbilled_s = self.guide_time_s
         self.basis = BSplineBasis(self.degree, self.segments)
         self.r = self.K + 1
         self.nfree = self.basis.size - 2 * self.r
