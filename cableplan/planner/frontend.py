@@ -38,6 +38,9 @@ __all__ = ["available", "search", "smooth_path", "path_violation", "SearchResult
 
 log = logging.getLogger("cableplan")
 
+#: independent RRT-Connect searches; the shortest taut path wins (one search's detour can
+#: loop round an anchor where another lifts the cable over the obstacle)
+TRIES = 3
 RESOLUTION = 0.025  # m of robot motion between the states checked along a motion (the
 # smoothed path is checked again every centimetre)
 
@@ -157,17 +160,26 @@ def _search_inprocess(problem, R0, R1, time_limit, seed, scale, kind="formation"
         pdef.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
         ssu.setPlanner(getattr(og, planner)(si))
     t0 = time.perf_counter()
-    solved = ssu.solve(float(time_limit))
-    exact = bool(solved) and ssu.haveExactSolutionPath()
     out = SearchResult(path=None, status="no path", checks=checker.calls,
                        planner=f"RRTConnect ({kind} space, {dim}-D)")
-    if exact:
+    best = None
+    for k in range(TRIES):
+        if k:
+            ssu.clear()  # another tree from the same (seeded) random stream
+        left = time_limit - (time.perf_counter() - t0)
+        solved = ssu.solve(float(max(left / (TRIES - k), 0.2)))
+        if not (bool(solved) and ssu.haveExactSolutionPath()):
+            continue
         ssu.simplifySolution(min(1.0, 0.25 * time_limit))
         p = ssu.getSolutionPath()
         qs = [[p.getState(i)[j] for j in range(dim)] for i in range(p.getStateCount())]
-        raw = np.array([space_def.robots(q) for q in qs])
-        out.update(path=tighten(checker, raw), status="found")
         del p
+        path = tighten(checker, np.array([space_def.robots(q) for q in qs]))
+        length = float(np.abs(np.diff(path, axis=0)).max(axis=(1, 2)).sum())
+        if best is None or length < best[0]:
+            best = (length, path)
+    if best is not None:
+        out.update(path=best[1], status="found", length_m=best[0])
     out.update(time_s=time.perf_counter() - t0, checks=checker.calls)
     del start, goal, si, ssu, space, b
     return out

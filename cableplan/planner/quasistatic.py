@@ -33,18 +33,28 @@ def timing_law(basis, order: int, tau) -> np.ndarray:
     return np.clip(basis.evaluate(C, tau)[:, 0], 0.0, 1.0)
 
 
-def arc_length_path(configs: np.ndarray):
-    """sigma -> configuration along the polyline through ``configs`` (M, nR, 3), sigma the
-    fraction of its length (max-norm over the robots' displacements)."""
+def arc_length_path(configs: np.ndarray, smooth: bool = True):
+    """sigma -> configuration along the path through ``configs`` (M, nR, 3), sigma the fraction
+    of its length (max-norm over the robots' displacements).  ``smooth``: a cubic spline through
+    the configurations (C2: the rest shapes along it then vary smoothly, which the flat outputs'
+    high derivatives need), else the polyline."""
     X = np.asarray(configs, float)
     seg = np.array([np.abs(X[i + 1] - X[i]).max() for i in range(len(X) - 1)])
+    keep = np.concatenate([[True], seg > 1e-9])
+    X, seg = X[keep], seg[seg > 1e-9]
     cum = np.concatenate([[0.0], np.cumsum(seg)])
     flat = X.reshape(len(X), -1)
+    spline = CubicSpline(cum / cum[-1], flat, axis=0, bc_type="clamped") \
+        if smooth and len(X) >= 3 else None
 
     def at(sigma):
-        u = np.clip(np.asarray(sigma, float), 0.0, 1.0) * cum[-1]
-        out = np.stack([np.interp(u, cum, flat[:, j]) for j in range(flat.shape[1])], axis=1)
-        return out.reshape((u.size,) + X.shape[1:])
+        s = np.clip(np.atleast_1d(np.asarray(sigma, float)), 0.0, 1.0)
+        if spline is not None:
+            out = spline(s)
+        else:
+            out = np.stack([np.interp(s * cum[-1], cum, flat[:, j])
+                            for j in range(flat.shape[1])], axis=1)
+        return out.reshape((s.size,) + X.shape[1:])
 
     return at
 
