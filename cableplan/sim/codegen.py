@@ -31,7 +31,8 @@ _MEMO: dict = {}
 _SOURCES: str | None = None
 # the modules whose code ends up in the generated C (a change in any invalidates the cache)
 _MODULES = ("sim/dynamics.py", "sim/control.py", "sim/loop.py", "sim/feedback.py",
-            "sim/guard.py", "sim/firmware.py", "sim/onboard.py", "sim/codegen.py",
+            "sim/guard.py", "sim/firmware.py", "sim/mellinger.py", "sim/onboard.py",
+            "sim/codegen.py",
             "flatness.py", "jets.py")
 
 

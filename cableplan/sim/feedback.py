@@ -166,7 +166,8 @@ def feedback_block_function(step: ca.Function, flatmap, C: int, dt: float, fb,
     offsets from the nominal d (3 nR, m)), coef (nominal Taylor coefficients at the period's
     start), floor (the guard's margin floors, min(0, nominal margins)), nom (16 nR, the
     plan's robot references at the period's start), refs (what each step's controllers get,
-    nominal: 16 nR x C references, or with ``stream_masses`` 14 nR x C onboard setpoints),
+    nominal: 16 nR x C references, or with ``stream_masses`` SETPOINT_SIZE nR x C onboard
+    setpoints),
     noise (12 nR x C), wind (3n x C), out_noise (3 n_out), theta (the true cable's numbers).
     Outputs: x_next, z_next, states (nx x C), controller outputs (5 nR x C), robot position
     commands (3 nR x C), correction (3 n_out), status (index in :data:`STATUS`).
@@ -241,8 +242,9 @@ def feedback_block_function(step: ca.Function, flatmap, C: int, dt: float, fb,
         dp, dv, df = vj[0:3] - rj[0:3], vj[3:6] - rj[3:6], vj[6:9] - rj[6:9]
         if stream_masses is None:
             d_parts += [dp, dv, df, ca.MX(1, 1), vj[9:12] - rj[10:13], vj[12:15] - rj[13:16]]
-        else:       # position, velocity, acceleration setpoint; jerk, yaw, yaw rate as sent
-            d_parts += [dp, dv, df / float(stream_masses[j]), ca.MX.zeros(5, 1)]
+        else:       # position, velocity, acceleration setpoint; jerk, yaw, body rates as sent
+            d_parts += [dp, dv, df / float(stream_masses[j]),
+                        ca.MX.zeros(SETPOINT_SIZE - 9, 1)]
         dv_parts += [dv, ca.MX.zeros(size - 3, 1)]
     delta = ca.vertcat(*d_parts)
     dvel = ca.vertcat(*dv_parts)

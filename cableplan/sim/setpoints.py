@@ -6,17 +6,20 @@ Two sources, each turning the files of a plan directory into the per-instant set
 * :class:`FullStateStream` (``--setpoints fullstate``): ``robots/NAME.csv`` streamed with
   ``cmdFullState`` at ``rate`` Hz (default 100), each packet received ``latency`` s after it is
   sent and held (zero-order hold) until the next.  The packet is the firmware's
-  ``fullStatePacket_s`` (``crtp_commander_generic.c``): position in mm, velocity in mm/s,
-  acceleration in mm/s^2 and body rates in mrad/s as int16 (the host truncates toward zero, as
-  ``int16_t(v * 1000)`` does), the orientation as a compressed quaternion (``quatcompress.h``:
-  smallest three, 9 bits each; a yaw-only quaternion, of which the controller uses the yaw), and
-  no jerk (the decoder sets it to 0).  ``accel='cmd'`` streams ``ax_cmd, ay_cmd, az_cmd`` (the
+  ``fullStatePacket_s`` (``crtp_commander_generic.c``, ``fullStateDecoder``): position in mm,
+  velocity in mm/s, acceleration in mm/s^2 and the body rates ``wx, wy, wz`` in mrad/s as
+  int16 (the host truncates toward zero, as ``int16_t(v * 1000)`` does), the orientation as a
+  compressed quaternion (``quatcompress.h``: smallest three, 9 bits each; a yaw-only
+  quaternion, of which the controllers use the yaw), and no jerk (the decoder sets it to 0).
+  The decoder stores the rates as ``attitudeRate`` in deg/s: Mellinger feeds all three
+  forward, Lee only the yaw rate.  ``accel='cmd'`` streams ``ax_cmd, ay_cmd, az_cmd`` (the
   cable's planned pull folded in), ``accel='kinematic'`` the true ``ax, ay, az``.
 * :class:`PolyCommander` (``--setpoints poly``): ``robots/NAME.poly.csv`` evaluated on board as
   the high-level commander does (``crtp_commander_high_level.c``, ``planner.c``, ``pptraj.c``):
   at 100 Hz (``RATE_HL_COMMANDER``), in float32, walking the pieces from the start and
   subtracting each piece's duration, Horner evaluation of the polynomial and its derivatives,
-  body rates from the jerk (``poly4d_eval``), after the last piece its end position at rest.
+  body rates from the jerk (``poly4d_eval``; ``attitudeRate`` = their degrees), after the last
+  piece its end position at rest.
   The trajectory starts ``latency`` s after t = 0 (the broadcast ``startTrajectory`` packet).
 
 Both are held between their updates for the 500 Hz controller.  Before its first packet (or the
@@ -34,8 +37,8 @@ from ..errors import ProblemError
 from .firmware import FIRMWARE_GRAVITY, SETPOINT_SIZE
 
 __all__ = ["FullStateStream", "PolyCommander", "read_robot_csv", "read_poly_csv",
-           "int16_milli", "quat_compress", "quat_decompress", "poly_eval_float32",
-           "setpoint_source", "MODES"]
+           "int16_milli", "rates_through_packet", "quat_compress", "quat_decompress",
+           "poly_eval_float32", "setpoint_source", "MODES"]
 
 MODES = ("plan", "fullstate", "poly")
 HL_RATE_HZ = 100.0
@@ -140,6 +143,26 @@ def quat_decompress(comp) -> np.ndarray:
     return q
 
 
+def rates_through_packet(w) -> np.ndarray:
+    """Body rates (rad/s) as the controllers read them from a ``cmdFullState`` packet.
+
+    The host sends ``int16_t(w * 1000)`` (mrad/s, truncated toward zero; crazyflie_cpp's
+    ``crtpFullStateSetpointRequest``), ``fullStateDecoder`` (``crtp_commander_generic.c``)
+    stores ``attitudeRate = millirad2deg * rate`` in deg/s (float32) and the controllers take
+    ``radians()`` of it (float32, ``math3d.h``).  Returns float64 of the float32 result.
+    """
+    q = np.clip(np.trunc(np.asarray(w, float) * 1000.0), -32768, 32767).astype(_F32)
+    deg = (_F32(180.0) / (_F32(math.pi) * _F32(1000.0)) * q).astype(_F32)
+    return (_F32(math.pi) / _F32(180.0) * deg).astype(_F32).astype(float)
+
+
+def _degrees_radians32(w) -> np.ndarray:
+    """``radians(degrees(w))`` in float32: the high-level commander's body rates as the
+    controllers read them (``setpoint.attitudeRate`` holds deg/s)."""
+    deg = (np.asarray(w, float).astype(_F32) * _F32(180.0) / _F32(math.pi)).astype(_F32)
+    return (_F32(math.pi) / _F32(180.0) * deg).astype(_F32).astype(float)
+
+
 def _yaw_through_quaternion(yaw) -> np.ndarray:
     """The yaw the firmware reads back from a compressed yaw-only quaternion, rad."""
     yaw = np.asarray(yaw, float)
@@ -195,7 +218,7 @@ class FullStateStream:
         out = np.zeros((n_ticks, SETPOINT_SIZE))
         out[:, 0:9] = int16_milli(r[:, 1:10])                 # mm, mm/s, mm/s^2
         out[:, 12] = _yaw_through_quaternion(r[:, 10])        # compressed quaternion
-        out[:, 13] = int16_milli(r[:, 13])                    # yaw rate, mrad/s
+        out[:, 13:16] = rates_through_packet(r[:, 11:14])     # mrad/s -> deg/s -> rad/s
         return out                                            # jerk 0 (decoder)
 
     def setpoints(self, t: np.ndarray, names) -> np.ndarray:
@@ -210,7 +233,7 @@ class FullStateStream:
                 "latency_s": self.latency, "acceleration_columns":
                 "ax_cmd,ay_cmd,az_cmd" if self.accel == "cmd" else "ax,ay,az",
                 "packet": "int16 mm, mm/s, mm/s^2, mrad/s (truncated); compressed quaternion; "
-                          "no jerk"}
+                          "body rates wx,wy,wz; no jerk"}
 
 
 # -- high-level commander ----------------------------------------------------------------------
@@ -236,7 +259,7 @@ def _unit32(v):
 def poly_eval_float32(rows: np.ndarray, tau) -> dict:
     """The high-level commander's ``piecewise_eval`` at local times ``tau`` (s), in float32.
 
-    ``rows`` (P, 33) as read.  Returns {pos, vel, acc, jerk (N, 3), yaw, omega_z (N,), ...}
+    ``rows`` (P, 33) as read.  Returns {pos, vel, acc, jerk, omega (N, 3), yaw (N,), ...}
     (float64 arrays of the float32 results); after the end: the end position at rest.
     """
     rows32 = np.asarray(rows, float).astype(_F32)
@@ -316,7 +339,7 @@ class PolyCommander:
                 ev[k][before] = 0.0
             yaw = np.radians(np.degrees(ev["yaw"].astype(_F32)).astype(_F32))
             sp = np.column_stack([ev["pos"], ev["vel"], ev["acc"], ev["jerk"], yaw,
-                                  ev["omega"][:, 2]])
+                                  _degrees_radians32(ev["omega"])])
             out[:, a] = sp[j]
         return out
 

@@ -260,8 +260,7 @@ def simulate(reference, true_system: CableSystem | None = None, feedback: str | 
         "initial_error": ie.to_dict(), "gains": gains.to_dict(),
         "integrator": "RKMK4 (Runge-Kutta-Munthe-Kaas, order 4) on SO(3) x R^m, fixed step",
         "controller": "Lee-Leok-McClamroch 2010 geometric tracking, flatness feed-forward"
-        if source is None else "Crazyflie firmware controller_lee.c (onboard: robot mass and "
-        "inertia only), 500 Hz",
+        if source is None else fw_gains.describe(),
         "setpoints": "plan" if source is None else source.mode,
         "setpoint_source": None if source is None else source.describe(),
         "control_period_s": h,
