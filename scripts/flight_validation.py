@@ -1,25 +1,30 @@
 #!/usr/bin/env python
-"""Fly the exports of every shipped problem through the firmware's controller.
+"""Fly the exports of every shipped problem through the firmware's controllers.
 
 For each problem of problems/ (those with a ``task:``), solve it (or reuse ``--plans DIR/NAME``
 when it holds a solved plan), export robots/NAME.csv and NAME.poly.csv, and simulate it
 (``cableplan.sim.simulate``, plan duration + ``--hold`` s, nominal cable, no noise) with:
 
 * ``plan``: the plan's exact feed-forward (Lee control with the cable forces): the best case;
-* ``fullstate``, compensation on: robots/NAME.csv streamed with cmdFullState at 100 Hz, the
-  acceleration columns ``ax_cmd, ay_cmd, az_cmd`` (the planned cable pull folded in), the
-  firmware's controller_lee.c with its default gains and the robot's own mass;
-* ``fullstate``, compensation off: the same stream with the kinematic ``ax, ay, az``;
-* ``fullstate``, on, with ``--latency`` (default 20 ms) of radio latency;
-* ``poly``, compensation off: NAME.poly.csv on the high-level commander, firmware defaults;
-* ``poly``, compensation on: the user-side compensation the README recommends: ``ctrlLee.mass``
-  = the planned start thrust / g ('hover' mass, the robot's share of the cable's weight
-  included) and ``ctrlLee.Kpos_I`` = ``--ki`` (default 2) on every axis.
+* ``fullstate``: robots/NAME.csv streamed with cmdFullState at 100 Hz into the firmware's
+  ``controller_lee.c`` (``lee``, default gains, the robot's own mass) or
+  ``controller_mellinger.c`` (``mellinger``, default gains, the robot's own mass, which feeds
+  the packet's body rates forward), each with the acceleration columns ``ax_cmd, ay_cmd,
+  az_cmd`` (compensation on: the planned cable pull folded in) or the kinematic ``ax, ay, az``
+  (off), with ``--latency`` (default 20 ms) of radio latency, and for Mellinger with
+  ``ctrlMel.massThrust`` = 65535 / (4 THRUST_MAX) (the firmware's own thrust model made exact)
+  and with an assumed first-order motor lag of ``--motor-tau`` (default 20 ms; the
+  simulator's robots otherwise have ideal motors);
+* ``poly``: NAME.poly.csv on the high-level commander: Lee with firmware defaults, Lee with the
+  user-side compensation (``ctrlLee.mass`` = the planned start thrust / g, the robot's share of
+  the cable's weight included, and ``ctrlLee.Kpos_I`` = ``--ki``, default 2), Mellinger with
+  its defaults (its position integrals are on) and with ``ctrlMel.mass`` = the hover mass.
 
 Writes results/flight_validation.json and results/flight_validation.md (output and robot RMS
 and maxima in mm, per problem and mode).
 
     python scripts/flight_validation.py [--plans DIR] [--hold 0] [--latency 0.02] [--ki 2]
+                                        [--motor-tau 0.02] [--only NAME,...]
 """
 from __future__ import annotations
 
@@ -60,21 +65,39 @@ def solved_plan(problem: Path, plan_dir: Path):
     return plan
 
 
+EXACT_MASS_THRUST = 65535.0 / (4 * 0.12)     # ctrlMel.massThrust of the thrust model
+
+
 def modes(args):
-    return [
-        ("plan", "-", dict(setpoints=None)),
-        ("fullstate", "on (ax_cmd)", dict(mode="fullstate", accel="cmd")),
-        ("fullstate", "off (ax)", dict(mode="fullstate", accel="kinematic")),
-        ("fullstate", f"on, latency {1e3 * args.latency:g} ms",
-         dict(mode="fullstate", accel="cmd", latency=args.latency)),
-        ("poly", "off (firmware defaults)", dict(mode="poly")),
-        ("poly", f"on (hover mass, Kpos_I {args.ki:g})", dict(mode="poly", comp=True)),
-    ]
+    """(setpoints, controller, compensation label, spec) of every simulated case."""
+    lat = f"latency {1e3 * args.latency:g} ms"
+    lag = f"motor lag {1e3 * args.motor_tau:g} ms"
+    out = [("plan", "-", "-", dict(setpoints=None))]
+    for ctl in ("lee", "mellinger"):
+        out += [("fullstate", ctl, "on (ax_cmd)", dict(mode="fullstate", ctl=ctl)),
+                ("fullstate", ctl, "off (ax)", dict(mode="fullstate", ctl=ctl,
+                                                    accel="kinematic")),
+                ("fullstate", ctl, f"on, {lat}", dict(mode="fullstate", ctl=ctl,
+                                                      latency=args.latency))]
+    out += [("fullstate", "mellinger", "on, massThrust 136531",
+             dict(mode="fullstate", ctl="mellinger", massThrust=EXACT_MASS_THRUST)),
+            ("fullstate", "mellinger", f"on, {lag}",
+             dict(mode="fullstate", ctl="mellinger", motor_tau=args.motor_tau)),
+            ("fullstate", "lee", f"on, {lag}", dict(mode="fullstate", ctl="lee",
+                                                    motor_tau=args.motor_tau)),
+            ("poly", "lee", "off (firmware defaults)", dict(mode="poly", ctl="lee")),
+            ("poly", "lee", f"on (hover mass, Kpos_I {args.ki:g})",
+             dict(mode="poly", ctl="lee", comp=True)),
+            ("poly", "mellinger", "off (firmware defaults)", dict(mode="poly", ctl="mellinger")),
+            ("poly", "mellinger", "on (hover mass)", dict(mode="poly", ctl="mellinger",
+                                                          comp=True))]
+    return out
 
 
 def fly(plan, plan_dir: Path, spec: dict, args) -> dict:
     from cableplan.sim import simulate
     from cableplan.sim.firmware import FIRMWARE_GRAVITY, FirmwareGains
+    from cableplan.sim.mellinger import MellingerGains
     from cableplan.sim.setpoints import setpoint_source
     names = [r.name for r in plan.system.robots]
     kw = {}
@@ -82,11 +105,19 @@ def fly(plan, plan_dir: Path, spec: dict, args) -> dict:
         kw["setpoints"] = setpoint_source(spec["mode"], plan_dir, names,
                                           accel=spec.get("accel", "cmd"),
                                           latency=spec.get("latency", 0.0))
+        mass = None
         if spec.get("comp"):
             S = plan.sample(np.array([0.0]))
             mass = {nm: float(S["robots"][nm]["thrust_vector"][0, 2]) / FIRMWARE_GRAVITY
                     for nm in names}
-            kw["firmware_gains"] = FirmwareGains(mass=mass, Kpos_I=(args.ki,) * 3)
+        if spec["ctl"] == "mellinger":
+            extra = {"massThrust": spec["massThrust"]} if "massThrust" in spec else {}
+            kw["firmware_gains"] = MellingerGains(mass=mass, **extra)
+        else:
+            kw["firmware_gains"] = FirmwareGains(
+                mass=mass, Kpos_I=(args.ki if spec.get("comp") else 0.0,) * 3)
+        if spec.get("motor_tau"):
+            kw["motor_tau"] = spec["motor_tau"]
     t0 = time.perf_counter()
     r = simulate(plan, t_end=plan.duration + args.hold, **kw)
     s = r.summary
@@ -106,49 +137,63 @@ def main(argv=None) -> int:
     ap.add_argument("--hold", type=float, default=0.0, help="s simulated after the plan")
     ap.add_argument("--latency", type=float, default=0.02, help="radio latency case, s")
     ap.add_argument("--ki", type=float, default=2.0, help="Kpos_I of the poly compensation")
+    ap.add_argument("--motor-tau", type=float, default=0.02,
+                    help="assumed motor lag of the robustness rows, s")
+    ap.add_argument("--only", default=None, help="comma-separated problem names")
     ap.add_argument("--out", default=str(ROOT / "results"))
     args = ap.parse_args(argv)
     base = Path(args.plans) if args.plans else Path(tempfile.mkdtemp(prefix="cableplan_fly_"))
     problems = [p for p in sorted((ROOT / "problems").glob("*.yaml"))
                 if "task:" in p.read_text()]
+    if args.only:
+        problems = [p for p in problems if p.stem in args.only.split(",")]
     rows = []
     for prob in problems:
         plan = solved_plan(prob, base / prob.stem)
-        for mode, comp, spec in modes(args):
+        for mode, ctl, comp, spec in modes(args):
             res = fly(plan, base / prob.stem, spec, args)
             rows.append({"problem": prob.stem, "duration_s": plan.duration, "setpoints": mode,
-                         "compensation": comp, **res})
-            print(f"{prob.stem:18s} {mode:9s} {comp:32s} output RMS {res['output_rms_mm']} mm, "
-                  f"robot RMS {res['robot_rms_mm']} mm{' DIVERGED' if res['diverged'] else ''}",
-                  flush=True)
+                         "controller": ctl, "compensation": comp, **res})
+            print(f"{prob.stem:18s} {mode:9s} {ctl:9s} {comp:28s} output RMS "
+                  f"{res['output_rms_mm']} mm, robot RMS {res['robot_rms_mm']} mm"
+                  f"{' DIVERGED' if res['diverged'] else ''}", flush=True)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     meta = {"machine": platform.machine(), "python": platform.python_version(),
             "hold_s": args.hold, "latency_s": args.latency, "poly_Kpos_I": args.ki,
-            "controller": "Crazyflie firmware controller_lee.c reproduction (default gains), "
-                          "500 Hz; nominal cable, no noise"}
+            "motor_tau_s": args.motor_tau,
+            "controllers": "Crazyflie firmware controller_lee.c and controller_mellinger.c "
+                           "reproductions (default gains), 500 Hz, gyro low-pass 80 Hz; "
+                           "nominal cable, no noise"}
     (out / "flight_validation.json").write_text(json.dumps({"meta": meta, "rows": rows},
                                                            indent=2) + "\n")
-    lines = ["# Flight validation: the exports through the firmware's controller", "",
+    lines = ["# Flight validation: the exports through the firmware's controllers", "",
              "Produced by `python scripts/flight_validation.py` (plan duration + "
-             f"{args.hold:g} s hold, nominal cable, no noise; the onboard controller is the "
-             "firmware's `controller_lee.c` with its default gains at 500 Hz, knowing only the "
-             "robot's mass and inertia). RMS and maxima over the whole run, in mm; `output` = "
-             "the flat output points against the plan, `robot` = the robots against their "
-             "planned positions.", "",
-             "| problem | setpoints | compensation | output RMS | output max | robot RMS | "
-             "robot max | diverged |", "|---|---|---|---|---|---|---|---|"]
+             f"{args.hold:g} s hold, nominal cable, no noise, ideal motors unless a motor lag "
+             "is given; the onboard controller is the firmware's `controller_lee.c` "
+             "(`lee`, `stabilizer.controller = 5`) or `controller_mellinger.c` (`mellinger`, "
+             "`stabilizer.controller = 2`) with its default gains at 500 Hz on the 80 Hz "
+             "low-passed gyro, knowing only the mass parameter). RMS and maxima over the "
+             "whole run, in mm; `output` = the flat output points against the plan, `robot` = "
+             "the robots against their planned positions.", "",
+             "| problem | setpoints | controller | compensation | output RMS | output max | "
+             "robot RMS | robot max | diverged |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['problem']} | {r['setpoints']} | {r['compensation']} | "
-                     f"{r['output_rms_mm']} | {r['output_max_mm']} | {r['robot_rms_mm']} | "
-                     f"{r['robot_max_mm']} | {'yes: ' + r['reason'] if r['diverged'] else 'no'}"
-                     " |")
+        lines.append(f"| {r['problem']} | {r['setpoints']} | {r['controller']} | "
+                     f"{r['compensation']} | {r['output_rms_mm']} | {r['output_max_mm']} | "
+                     f"{r['robot_rms_mm']} | {r['robot_max_mm']} | "
+                     f"{'yes: ' + r['reason'] if r['diverged'] else 'no'} |")
     lines += ["", "Compensation: `fullstate` on = stream `ax_cmd, ay_cmd, az_cmd` (the planned "
-              "cable pull folded into the acceleration setpoint); off = the kinematic `ax, ay, "
-              "az`. `poly` on = `ctrlLee.mass` set to the planned start thrust / 9.81 (the "
-              f"robot plus its share of the cable's weight) and `ctrlLee.Kpos_I` = {args.ki:g} "
-              "(the integral starts converged, as after a hover at the start); off = firmware "
-              "defaults with the robot's own mass.", ""]
+              "cable pull folded into the acceleration setpoint) with the body rates `wx, wy, "
+              "wz`; off = the kinematic `ax, ay, az`. `massThrust 136531` = `ctrlMel.massThrust` "
+              "set to 65535 / (4 x 0.12 N), which makes Mellinger's thrust exact in the "
+              "firmware's battery-compensated thrust model (default 132000: 3.3 % short). "
+              f"`motor lag` = an assumed first-order lag of thrust and torque "
+              f"({1e3 * args.motor_tau:g} ms). `poly` on = the mass parameter set to the "
+              "planned start thrust / 9.81 (the robot plus its share of the cable's weight), "
+              f"for Lee with `ctrlLee.Kpos_I` = {args.ki:g} (Mellinger's position integrals "
+              "are on by default); off = firmware defaults with the robot's own mass. The "
+              "integrals start converged, as after a hover at the start.", ""]
     (out / "flight_validation.md").write_text("\n".join(lines))
     print(f"wrote {out / 'flight_validation.md'}")
     return 0

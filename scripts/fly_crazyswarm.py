@@ -1,20 +1,29 @@
 """Fly a solved plan directory on a Crazyflie swarm with Crazyswarm2 (crazyflie_py).
 
-    python scripts/fly_crazyswarm.py out/c1 [--mode fullstate|poly] [--height 1.0] [--dry-run]
+    python scripts/fly_crazyswarm.py out/c1 [--mode fullstate|poly] [--controller mellinger|lee]
+                                     [--height 1.0] [--dry-run]
 
-Every drone is switched to the firmware's Lee controller (stabilizer.controller = 5, the one
-``cableplan simulate --setpoints fullstate|poly`` reproduces) with ``ctrlLee.mass`` set to the
-robot's mass from the plan's problem.yaml.
+Every drone is switched, before take-off, to the firmware controller ``--controller`` (the ones
+``cableplan simulate --setpoints fullstate|poly --firmware-controller mellinger|lee``
+reproduces) with its mass parameter set to the robot's mass from the plan's problem.yaml:
+
+* ``mellinger`` (default, recommended): ``stabilizer.controller = 2`` (controller_mellinger.c)
+  and ``ctrlMel.mass``; ``--mass-thrust`` also sets ``ctrlMel.massThrust`` (136531 makes its
+  thrust exact in the firmware's battery-compensated thrust model; the default 132000 is
+  3.3 % short, which its z integral absorbs).  It feeds the packet's body rates forward.
+* ``lee``: ``stabilizer.controller = 5`` (controller_lee.c) and ``ctrlLee.mass``.  It ignores
+  the packet's roll and pitch rates (no rate feed-forward from cmdFullState).
 
 --mode fullstate (recommended, see the README's "Fly it"): after take-off and goTo, streams
 robots/NAME.csv with cmdFullState at 100 Hz: position, velocity, the acceleration setpoint
 ``ax_cmd, ay_cmd, az_cmd`` (the planned cable pull folded in: the firmware's m (a + g) is the
-planned thrust vector), yaw and body rates; ``--lead S`` sends each row S seconds early (to
-cancel a known radio latency).
+planned thrust vector), yaw and the body rates ``wx, wy, wz``; ``--lead S`` sends each row S
+seconds early (to cancel a known radio latency).
 
---mode poly: as below, with ``--compensate`` setting ``ctrlLee.mass`` to the planned start
-thrust / g (the robot plus its share of the cable's weight) and ``ctrlLee.Kpos_I{x,y,z}`` to
-``--ki`` (default 2).
+--mode poly: as below, with ``--compensate`` setting the mass parameter to the planned start
+thrust / g (the robot plus its share of the cable's weight) and, for Lee,
+``ctrlLee.Kpos_I{x,y,z}`` to ``--ki`` (default 2; Mellinger's position integrals are on by
+default).
 
 For every robot of the plan (its name must be a Crazyflie name of your crazyflies.yaml), the
 script uploads robots/NAME.poly.csv as trajectory 0 (uploadTrajectory(0, 0, traj)), takes all
@@ -35,7 +44,8 @@ import sys
 from pathlib import Path
 
 MAX_PIECES = 31
-LEE_CONTROLLER = 5     # ControllerTypeLee in the firmware's controller.h
+CONTROLLERS = {"mellinger": (2, "ctrlMel"),   # ControllerTypeMellinger in controller.h
+               "lee": (5, "ctrlLee")}         # ControllerTypeLee
 GRAVITY = 9.81         # the firmware's GRAVITY_MAGNITUDE
 
 
@@ -68,11 +78,23 @@ def main(argv=None) -> int:
     ap.add_argument("--dry-run", action="store_true")
     ap.add_argument("--mode", choices=("fullstate", "poly"), default="fullstate",
                     help="stream robots/NAME.csv (default) or upload NAME.poly.csv")
+    ap.add_argument("--controller", choices=tuple(CONTROLLERS), default="mellinger",
+                    help="firmware controller: mellinger (default; stabilizer.controller 2) "
+                    "or lee (5)")
+    ap.add_argument("--mass-thrust", type=float, default=None,
+                    help="mellinger: ctrlMel.massThrust (e.g. 136531; firmware default 132000)")
     ap.add_argument("--lead", type=float, default=0.0, help="fullstate: send rows S early")
     ap.add_argument("--compensate", action="store_true",
-                    help="poly: ctrlLee.mass = planned start thrust / g, Kpos_I = --ki")
-    ap.add_argument("--ki", type=float, default=2.0, help="poly --compensate: ctrlLee.Kpos_I")
+                    help="poly: mass parameter = planned start thrust / g (lee: Kpos_I = --ki)")
+    ap.add_argument("--ki", type=float, default=None,
+                    help="poly --compensate with lee: ctrlLee.Kpos_I (default 2)")
     args = ap.parse_args(argv)
+    if args.controller != "lee" and args.ki is not None:
+        ap.error("--ki sets ctrlLee.Kpos_I: only with --controller lee")
+    if args.controller != "mellinger" and args.mass_thrust is not None:
+        ap.error("--mass-thrust sets ctrlMel.massThrust: only with --controller mellinger")
+    if args.mass_thrust is not None and not args.mass_thrust > 0:
+        ap.error("--mass-thrust: expected a number > 0")
     d = Path(args.plan_dir)
     summary = json.loads((d / "summary.json").read_text())
     if not summary.get("success"):
@@ -97,13 +119,17 @@ def main(argv=None) -> int:
                              "'cableplan export DIR --format csv'")
         streams[name] = (head, rows)
     params = {}
+    ctl, group = CONTROLLERS[args.controller]
     for name, (head, rows) in streams.items():
         az_cmd = rows[0][head.index("az_cmd")]
-        params[name] = {"stabilizer.controller": LEE_CONTROLLER, "ctrlLee.mass": masses[name]}
+        params[name] = {"stabilizer.controller": ctl, f"{group}.mass": masses[name]}
+        if args.mass_thrust is not None:
+            params[name]["ctrlMel.massThrust"] = args.mass_thrust
         if args.mode == "poly" and args.compensate:
-            params[name]["ctrlLee.mass"] = masses[name] * (az_cmd + GRAVITY) / GRAVITY
-            for ax in "xyz":
-                params[name][f"ctrlLee.Kpos_I{ax}"] = args.ki
+            params[name][f"{group}.mass"] = masses[name] * (az_cmd + GRAVITY) / GRAVITY
+            if args.controller == "lee":
+                for ax in "xyz":
+                    params[name][f"ctrlLee.Kpos_I{ax}"] = 2.0 if args.ki is None else args.ki
         print(f"{name}: params {params[name]}")
     for name, (p, pieces) in robots.items():
         x0, y0, z0 = pieces[0][1], pieces[0][9], pieces[0][17]

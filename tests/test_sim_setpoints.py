@@ -112,8 +112,10 @@ def test_fullstate_stream_reads_the_rows_as_packets(plan_dir):
             np.testing.assert_allclose(sp[:, a, k], want, atol=2e-6, err_msg=col)
         assert np.all(sp[:, a, 9:12] == 0)               # no jerk in the packet
         np.testing.assert_allclose(sp[:, a, 12], c["yaw"][row], atol=3e-3)
-        np.testing.assert_allclose(sp[:, a, 13], np.trunc(c["wz"][row] * 1000) / 1000,
-                                   atol=2e-6)
+        for k, col in zip((13, 14, 15), ("wx", "wy", "wz")):   # body rates, mrad/s
+            np.testing.assert_allclose(sp[:, a, k], np.trunc(c[col][row] * 1000) / 1000,
+                                       atol=2e-6, err_msg=col)
+        assert np.abs(c["wy"]).max() > 0.05                # the move along x pitches
     kin = FullStateStream.from_dir(d, names, accel="kinematic").setpoints(t, names)
     c = read_columns(d / "robots" / f"{names[0]}.csv")
     row = np.minimum(np.floor(t * 100 + 1e-9).astype(int), len(c["t"]) - 1)
@@ -135,6 +137,18 @@ def test_poly_commander_reads_the_pieces(plan_dir):
             np.testing.assert_allclose(sp[:, a, sl], eval_pieces(dur, coef, tick, nu),
                                        atol=tol, err_msg=f"derivative {nu}")
         np.testing.assert_allclose(sp[:, a, 12], coef["yaw"][0][0], atol=1e-6)
+        # body rates from the jerk (pptraj.c poly4d_eval), with g = 9.81 and yaw 0
+        acc, jerk = eval_pieces(dur, coef, tick, 2), eval_pieces(dur, coef, tick, 3)
+        thr = acc + [0, 0, 9.81]
+        zb = thr / np.linalg.norm(thr, axis=1, keepdims=True)
+        yb = np.cross(zb, [1.0, 0.0, 0.0])
+        yb /= np.linalg.norm(yb, axis=1, keepdims=True)
+        xb = np.cross(yb, zb)
+        hw = (jerk - np.sum(jerk * zb, 1, keepdims=True) * zb) / np.linalg.norm(
+            thr, axis=1, keepdims=True)
+        np.testing.assert_allclose(sp[:, a, 13], -np.sum(hw * yb, 1), atol=5e-4)
+        np.testing.assert_allclose(sp[:, a, 14], np.sum(hw * xb, 1), atol=5e-4)
+        np.testing.assert_allclose(sp[:, a, 15], 0.0, atol=1e-9)
         # and the pieces are the plan: within the export's 2 mm
         P = plan.sample(tick[tick <= plan.duration])["p"][:, plan.system.robots[a].point - 1]
         assert np.abs(sp[tick <= plan.duration, a, 0:3] - P).max() < 2e-3
@@ -142,6 +156,64 @@ def test_poly_commander_reads_the_pieces(plan_dir):
     k = np.searchsorted(t, 1.0)
     np.testing.assert_allclose(late[k, 0, 0:3], sp[np.searchsorted(t, 0.95), 0, 0:3],
                                atol=1e-5)
+
+
+def _host_packet(row) -> bytes:
+    """The host's cmdFullState packet for one row of robots/NAME.csv, as crazyflie_cpp's
+    ``crtpFullStateSetpointRequest`` builds it: ``struct fullStatePacket_s`` (packed,
+    little-endian: int16 x, y, z, vx, vy, vz, ax, ay, az; int32 quat; int16 rateRoll,
+    ratePitch, rateYaw), floats truncated toward zero into the int16 fields."""
+    import struct
+    i16 = [int(math.trunc(1000.0 * v)) for v in row[:9]]
+    yaw = row[9]
+    q = [0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)]                # x, y, z, w
+    comp = int(quat_compress(np.array([q]))[0])
+    rates = [int(math.trunc(1000.0 * v)) for v in row[10:13]]
+    return struct.pack("<9hi3h", *i16, np.array(comp, np.uint32).view(np.int32), *rates)
+
+
+def _firmware_decode(payload: bytes) -> dict:
+    """``fullStateDecoder`` (crtp_commander_generic.c) on the packet bytes, in float32: the
+    setpoint's position/velocity/acceleration (value / 1000.0f), the quaternion's yaw (the
+    9-bit smallest-three of quatcompress.h, decoded here bit by bit) and ``attitudeRate`` =
+    millirad2deg * rate in deg/s; then ``radians()`` as the controllers take it."""
+    import struct
+    f32 = np.float32
+    v = struct.unpack("<9hI3h", payload)
+    pva = [float(f32(a) / f32(1000.0)) for a in v[:9]]
+    comp, big, q, ss = v[9], v[9] >> 30, [0.0] * 4, 0.0
+    for i in (3, 2, 1, 0):
+        if i != big:
+            mag, neg = comp & 511, (comp >> 9) & 1
+            comp >>= 10
+            q[i] = (-1 if neg else 1) * math.sqrt(0.5) * mag / 511
+            ss += q[i] ** 2
+    q[big] = math.sqrt(max(0.0, 1 - ss))
+    x, y, z, w = q
+    m2d = f32(180.0) / (f32(math.pi) * f32(1000.0))
+    deg = [f32(m2d * f32(r)) for r in v[10:13]]
+    return {"pva": pva, "yaw": math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z)),
+            "rates": [float(f32(f32(math.pi) / f32(180.0) * d)) for d in deg]}
+
+
+def test_fullstate_packet_is_the_firmwares_layout(plan_dir):
+    """Each row, packed as the host sends it (28 bytes + the type byte within CRTP's 30) and
+    decoded as the firmware does, gives exactly the setpoint the stream hands the controller."""
+    d, plan = plan_dir
+    nm = plan.system.robots[0].name
+    c = read_columns(d / "robots" / f"{nm}.csv")
+    src = FullStateStream.from_dir(d, [nm])
+    pk = src.packets(nm, len(c["t"]))
+    cols = ("x", "y", "z", "vx", "vy", "vz", "ax_cmd", "ay_cmd", "az_cmd", "yaw", "wx", "wy",
+            "wz")
+    for k in range(0, len(c["t"]), 7):
+        payload = _host_packet([c[col][k] for col in cols])
+        assert len(payload) == 28 and 1 + len(payload) <= 30
+        dec = _firmware_decode(payload)
+        np.testing.assert_allclose(pk[k, 0:9], dec["pva"], rtol=0, atol=1e-7)
+        assert pk[k, 12] == pytest.approx(dec["yaw"], abs=1e-6)
+        np.testing.assert_allclose(pk[k, 13:16], dec["rates"], rtol=0, atol=1e-7)
+        assert np.all(pk[k, 9:12] == 0)
 
 
 @settings(max_examples=40, deadline=None)

@@ -142,9 +142,11 @@ def _onboard_options(args, plan):
     from .setpoints import setpoint_source
     latency = _nonneg(args.latency, "--latency")
     fki = _nonneg(args.firmware_ki, "--firmware-ki")
+    controller = getattr(args, "firmware_controller", None)
     if args.setpoints == "plan":
         for flag, v in (("--latency", args.latency), ("--accel", args.accel),
-                        ("--firmware-mass", args.firmware_mass), ("--firmware-ki", fki)):
+                        ("--firmware-mass", args.firmware_mass), ("--firmware-ki", fki),
+                        ("--firmware-controller", controller)):
             if v is not None:
                 raise ProblemError(flag, "--setpoints fullstate or poly (it sets what the "
                                    "onboard controller gets)")
@@ -171,6 +173,13 @@ def _onboard_options(args, plan):
             if not (math.isfinite(mass) and mass > 0):
                 raise ProblemError("--firmware-mass", "'robot', 'hover' or a mass in kg > 0",
                                    args.firmware_mass)
+    if controller == "mellinger":
+        if fki is not None:
+            raise ProblemError("--firmware-ki", "no value with --firmware-controller mellinger "
+                               "(it sets ctrlLee.Kpos_I; Mellinger's position integrals "
+                               "ctrlMel.ki_xy, ki_z are on by default)", args.firmware_ki)
+        from .mellinger import MellingerGains
+        return source, MellingerGains(mass=mass)
     return source, FirmwareGains(mass=mass, Kpos_I=(fki or 0.0,) * 3)
 
 
@@ -217,15 +226,21 @@ def add_run_options(p: argparse.ArgumentParser):
                    help="what each robot's controller gets: the plan's exact feed-forward "
                    "(default), robots/NAME.csv streamed with cmdFullState at 100 Hz, or "
                    "robots/NAME.poly.csv on the high-level commander; with fullstate|poly "
-                   "each robot flies the firmware's controller_lee.c (500 Hz)")
+                   "each robot flies a firmware controller (500 Hz; --firmware-controller)")
     p.add_argument("--latency", type=float, default=None, metavar="S",
                    help="radio latency in s: each fullstate packet (or the poly start) "
                    "arrives S late (default 0)")
     p.add_argument("--accel", choices=("cmd", "kinematic"), default=None,
                    help="fullstate: stream ax_cmd,ay_cmd,az_cmd (default: the planned cable "
                    "pull folded in) or the kinematic ax,ay,az")
+    p.add_argument("--firmware-controller", choices=("lee", "mellinger"), default=None,
+                   help="the onboard controller with --setpoints fullstate|poly: 'lee' "
+                   "(controller_lee.c, stabilizer.controller = 5; default) or 'mellinger' "
+                   "(controller_mellinger.c, stabilizer.controller = 2: feeds the packet's "
+                   "body rates forward)")
     p.add_argument("--firmware-mass", metavar="KG|robot|hover", default=None,
-                   help="the onboard controller's mass (ctrlLee.mass): the robot's own "
+                   help="the onboard controller's mass (ctrlLee.mass or ctrlMel.mass): the "
+                   "robot's own "
                    "(default), 'hover' (planned start thrust / g, the cable's share included) "
                    "or a number in kg")
     p.add_argument("--firmware-ki", type=float, default=None, metavar="K",
