@@ -50,7 +50,7 @@ from .dynamics import vee
 
 __all__ = ["FirmwareGains", "firmware_lee_control", "SETPOINT_SIZE", "STATE_SIZE",
            "FIRMWARE_GRAVITY", "ATTITUDE_RATE_HZ", "GYRO_LPF_HZ", "GYRO_RATE_HZ",
-           "GYRO_FILTER_SIZE", "lpf2p_coefficients", "lpf2p_apply"]
+           "GYRO_FILTER_SIZE", "lpf2p_coefficients", "lpf2p_apply", "check_onboard_settings"]
 
 #: per-robot setpoint vector (the firmware's ``setpoint_t`` in SI units): position (3) m,
 #: velocity (3) m/s, acceleration (3) m/s^2, jerk (3) m/s^3, yaw (1) rad, body rates roll,
@@ -68,6 +68,17 @@ GYRO_LPF_HZ = 80.0
 GYRO_RATE_HZ = 1000.0
 #: per-robot gyro filter state: the two delay elements of each axis
 GYRO_FILTER_SIZE = 6
+
+
+def check_onboard_settings(mass, gyro_lpf_hz) -> None:
+    """Raise ValueError unless ``mass`` is None, a number > 0 or {robot name: kg > 0} and
+    ``gyro_lpf_hz`` is 0 (off) or below the IMU's Nyquist frequency (both controllers)."""
+    if not (math.isfinite(float(gyro_lpf_hz)) and 0 <= float(gyro_lpf_hz) < GYRO_RATE_HZ / 2):
+        raise ValueError("gyro_lpf_hz must be 0 (off) or in (0, 500) Hz")
+    if mass is not None:
+        vals = mass.values() if isinstance(mass, dict) else [mass]
+        if not all(math.isfinite(float(m)) and float(m) > 0 for m in vals):
+            raise ValueError("firmware mass must be > 0 kg")
 
 
 @dataclass(frozen=True)
@@ -106,15 +117,9 @@ class FirmwareGains:
         for k in ("Kpos_P_limit", "Kpos_D_limit"):
             if not float(getattr(self, k)) > 0:
                 raise ValueError(f"firmware gain {k} must be > 0")
-        if not (math.isfinite(float(self.gyro_lpf_hz)) and
-                0 <= float(self.gyro_lpf_hz) < GYRO_RATE_HZ / 2):
-            raise ValueError("gyro_lpf_hz must be 0 (off) or in (0, 500) Hz")
         if self.controller != "lee":
             raise ValueError("FirmwareGains.controller is 'lee' (see MellingerGains)")
-        if self.mass is not None:
-            vals = self.mass.values() if isinstance(self.mass, dict) else [self.mass]
-            if not all(math.isfinite(float(m)) and float(m) > 0 for m in vals):
-                raise ValueError("firmware mass must be > 0 kg")
+        check_onboard_settings(self.mass, self.gyro_lpf_hz)
 
     @property
     def state_size(self) -> int:

@@ -51,7 +51,7 @@ import casadi as ca
 import numpy as np
 
 from .dynamics import vee
-from .firmware import FIRMWARE_GRAVITY, GYRO_LPF_HZ, GYRO_RATE_HZ
+from .firmware import FIRMWARE_GRAVITY, GYRO_LPF_HZ, check_onboard_settings
 
 __all__ = ["MellingerGains", "mellinger_control", "mellinger_hover_state",
            "MELLINGER_STATE_SIZE", "PWM_MAX",
@@ -121,15 +121,9 @@ class MellingerGains:
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"Mellinger parameter {k} must be > 0")
             object.__setattr__(self, k, v)
-        if not (math.isfinite(float(self.gyro_lpf_hz)) and
-                0 <= float(self.gyro_lpf_hz) < GYRO_RATE_HZ / 2):
-            raise ValueError("gyro_lpf_hz must be 0 (off) or in (0, 500) Hz")
         if self.controller != "mellinger":
             raise ValueError("MellingerGains.controller is 'mellinger'")
-        if self.mass is not None:
-            vals = self.mass.values() if isinstance(self.mass, dict) else [self.mass]
-            if not all(math.isfinite(float(m)) and float(m) > 0 for m in vals):
-                raise ValueError("firmware mass must be > 0 kg")
+        check_onboard_settings(self.mass, self.gyro_lpf_hz)
 
     @property
     def state_size(self) -> int:

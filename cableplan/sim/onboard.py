@@ -4,8 +4,8 @@ fullstate|poly``): one controller period of the firmware, then the plant's integ
 :func:`onboard_step_function` has the signature of
 :func:`cableplan.sim.loop.closed_loop_function` (``x, ref, noise, wind -> x_next, y``), so the
 chunked loop runs it unchanged; its state is the plant's (``dyn.layout``) followed by every
-robot's controller state (``gains.state_size`` each: the firmware's integrals, and for
-Mellinger the previous body rates), and its ``ref`` is every robot's setpoint
+robot's onboard state (:func:`onboard_state_size` each: the controller's, i.e. the firmware's
+integrals and for Mellinger the previous body rates, then the gyro filter's), and its ``ref`` is every robot's setpoint
 (:data:`~cableplan.sim.firmware.SETPOINT_SIZE` each), as the radio or the high-level commander
 delivered it (:mod:`cableplan.sim.setpoints`).  The controller is the one the gains name:
 :class:`~cableplan.sim.firmware.FirmwareGains` (``controller_lee.c``) or
@@ -18,8 +18,7 @@ import numpy as np
 
 from .dynamics import Dynamics
 from .firmware import (FIRMWARE_GRAVITY, GYRO_FILTER_SIZE, GYRO_RATE_HZ, SETPOINT_SIZE,
-                       STATE_SIZE, FirmwareGains, firmware_lee_control, lpf2p_apply,
-                       lpf2p_coefficients)
+                       FirmwareGains, firmware_lee_control, lpf2p_apply, lpf2p_coefficients)
 from .loop import NOISE_SIZE, measured_state
 from .mellinger import MellingerGains, mellinger_control, mellinger_hover_state
 
