@@ -88,7 +88,7 @@ def test_blocked_problem_starts_from_the_detour_and_solves():
     assert pl.guide.blocked and pl.guide.primary.kind == "detour"
     plan = pl.solve()
     assert plan.success, plan.status
-    assert plan.info["attempts"][0]["strategy"].startswith("quasi-static detour")
+    assert plan.info["attempts"][0]["strategy"].startswith("quasi-static, detour")
     S = plan.sample(np.linspace(0, plan.duration, 1500))
     prob = pl.problem
     assert min(_clearance(prob, P) for P in S["p"]) >= -1e-6

@@ -134,7 +134,7 @@ class Guide:
 
     def guess(self, motion: Motion, basis, order: int, duration: float, samples: int):
         """(control points, violation score, how) of the guess along ``motion`` in ``basis``:
-        the quasi-static fit, or, when that violates a limit, the robot-tracking fit
+        the rest-shape fit, or, when that violates a limit, the robot-tracking fit
         (:func:`.tracking.track_robots`) if it does better.  Remembered per basis."""
         key = (id(motion), basis.degree, basis.segments, float(duration))
         if key in self._guesses:
@@ -142,7 +142,7 @@ class Guide:
         outs = self.fm.outputs
         C = motion.coeffs(basis, order, outs)
         score = self._score(basis, C, duration, samples)
-        how = "quasi-static fit"
+        how = "rest-shape fit"
         if score > 0.0 and not motion.translation:
             tau = np.linspace(0.0, 1.0, basis.size + 24)
             Ct, info = track_robots(self.problem, basis, order, C,

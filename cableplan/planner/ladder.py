@@ -144,7 +144,8 @@ class _Ladder:
 
 
 def _motion_strategy(motion) -> str:
-    return "quasi-static detour (front end)" if motion.kind == "detour" else "quasi-static"
+    return ("quasi-static, detour (front end)" if motion.kind == "detour"
+            else "quasi-static, straight")
 
 
 def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
@@ -206,9 +207,9 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
                               planner._pack(C, T), "exact")
         elif motion.kind == "detour" and guide.straight is not None:
             C, _, _ = guide.guess(guide.straight, planner.basis, planner.K, T, planner.N)
-            L.note_guess("quasi-static (straight through)", planner, C)
+            L.note_guess("quasi-static, straight through", planner, C)
             hs = "objective" if (guide.straight.rigid and hess_user == "objective") else "exact"
-            L.attempt(f"quasi-static (straight through), {hs} Hessian", planner,
+            L.attempt(f"quasi-static, straight through, {hs} Hessian", planner,
                       planner._pack(C, T), hs,
                       max_iter=FIRST_CAP if hs == "objective" else None)
         if L.solved is None and L.remaining() > 0 and prob.obstacles:
