@@ -36,28 +36,38 @@ def bench_problem(path: Path, repeats: int, interpreted: bool) -> dict:
     t0 = time.perf_counter()
     Planner(prob)
     first_build = time.perf_counter() - t0
-    times, builds, plan = [], [], None
+    times, builds, walls, plan = [], [], [], None
     for _ in range(repeats):
         t0 = time.perf_counter()
-        pl = Planner(prob)
+        pl = Planner(prob)  # includes the guide: rest shapes, front end, segment choice
         builds.append(time.perf_counter() - t0)
         plan = pl.solve()
+        walls.append(time.perf_counter() - t0)
         times.append(plan.info["solve_time_s"])
-    vm = []
+    vm, vm_durations = [], []
     if interpreted:
         prob_vm = _load(path, False)
         for _ in range(repeats):
-            vm.append(Planner(prob_vm).solve().info["solve_time_s"])
+            t0 = time.perf_counter()
+            p_vm = Planner(prob_vm).solve()
+            vm.append(time.perf_counter() - t0)
+            vm_durations.append(p_vm.duration)
     chk = plan.info["check"]
     return {"problem": path.stem, "class": prob.system.system_class, "n": prob.system.n,
             "robots": len(prob.system.robots), "derivative_order": prob.flatmap.order,
-            "samples": plan.info["samples"], "status": plan.status,
+            "samples": plan.info["samples"], "segments": plan.info.get("segments"),
+            "status": plan.status, "verdict": plan.info.get("verdict"),
+            "optimal": plan.info.get("optimal"),
+            "attempts": [a["strategy"] for a in plan.info.get("attempts", [])],
             "solve_time_median_s": statistics.median(times), "solve_times_s": times,
-            "interpreted_solve_median_s": statistics.median(vm) if vm else None,
+            "wall_median_s": statistics.median(walls), "wall_times_s": walls,
+            "interpreted_wall_median_s": statistics.median(vm) if vm else None,
+            "interpreted_durations_s": vm_durations,
             "build_time_median_s": statistics.median(builds),
             "first_build_with_compile_s": first_build,
             "iterations": plan.info["iterations"], "objective": plan.info["objective"],
             "duration_s": plan.duration, "max_violation": max(chk[k] for k in FAMILIES),
+            "shorter_check": plan.info.get("shorter_check"),
             "check": {k: chk[k] for k in FAMILIES}}
 
 
@@ -102,9 +112,11 @@ def main():
     rows = []
     os.environ["CABLEPLAN_CACHE"] = tempfile.mkdtemp(prefix="cableplan-bench-")
     for f in files:
-        slow = f.stem in ("c1_min_time", "c3_obstacles")
-        reps = args.repeats if not slow else max(1, args.repeats // 2)
-        rows.append(bench_problem(f, reps, interpreted=not slow))
+        slow = f.stem in ("c3_obstacles", "c1_min_time")
+        hard = f.stem in ("a7_sideways", "c3_thin_cylinder")  # tens of seconds each
+        reps = 1 if hard else (args.repeats if not slow else max(1, args.repeats // 2))
+        # c1_min_time: interpreted too, to show the same duration whatever the derivatives
+        rows.append(bench_problem(f, reps, interpreted=not hard))
         print(json.dumps({k: rows[-1][k] for k in ("problem", "status", "solve_time_median_s",
                                                      "iterations")}), flush=True)
     warm = bench_warm(ROOT / "problems" / "c1_rest_to_rest.yaml", args.repeats)
@@ -115,21 +127,35 @@ def main():
     res.mkdir(exist_ok=True)
     (res / "planner_benchmark.json").write_text(json.dumps(out, indent=2) + "\n")
     lines = ["# Planner benchmark", "",
-             f"{out['date']}, {out['machine']['cpus']} cores, medians of repeated cold solves "
-             "(NLP build excluded, reported apart).  *solve s*: with the constraint Jacobian "
-             "compiled to C (cached); *interpreted s*: solver.compile false; *first build s*: "
-             "the NLP build including gcc on an empty cache (once per topology).", "",
-             "| problem | class | n | order | samples | status | solve median s | "
-             "interpreted s | build s | first build s | iterations | duration s | "
-             "max dense violation |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             f"{out['date']}, {out['machine']['cpus']} cores, medians of repeated cold solves.  "
+             "*wall s*: `Planner(problem)` (the NLP build and the guide: rest shapes, the "
+             "collision-free front end, the segment choice) plus `solve()`, with the "
+             "constraint Jacobian compiled to C (cached); *solve s*: `solve()` alone; "
+             "*interpreted wall s*: the same with solver.compile false; *first build s*: "
+             "`Planner(problem)` including gcc on an empty cache (once per topology).", "",
+             "| problem | class | n | order | segments | samples | status | wall s | solve s | "
+             "interpreted wall s | first build s | iterations | duration s | "
+             "max dense violation | attempts |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
-        vm = (f"{r['interpreted_solve_median_s']:.3f}"
-              if r["interpreted_solve_median_s"] is not None else "-")
+        vm = (f"{r['interpreted_wall_median_s']:.2f}"
+              if r["interpreted_wall_median_s"] is not None else "-")
+        status = r["status"] if len(r["status"]) < 60 else r["status"][:57] + "..."
         lines.append(f"| {r['problem']} | {r['class']} | {r['n']} | {r['derivative_order']} | "
-                     f"{r['samples']} | {r['status']} | {r['solve_time_median_s']:.3f} | {vm} | "
-                     f"{r['build_time_median_s']:.2f} | {r['first_build_with_compile_s']:.1f} | "
-                     f"{r['iterations']} | {r['duration_s']:.3f} | {r['max_violation']:.2g} |")
+                     f"{r['segments']} | {r['samples']} | {status} | {r['wall_median_s']:.2f} | "
+                     f"{r['solve_time_median_s']:.2f} | {vm} | "
+                     f"{r['first_build_with_compile_s']:.1f} | {r['iterations']} | "
+                     f"{r['duration_s']:.4f} | {r['max_violation']:.2g} | "
+                     f"{len(r['attempts'])} |")
+    mt = [r for r in rows if r["problem"] == "c1_min_time"]
+    if mt:
+        r = mt[0]
+        sc = r["shorter_check"] or {}
+        lines += ["", f"c1_min_time (free duration): {r['duration_s']:.6f} s compiled; "
+                  f"interpreted runs: {', '.join(f'{d:.6f}' for d in r['interpreted_durations_s'])}"
+                  f" s; shorter check at {sc.get('duration_s', float('nan')):.4f} s: "
+                  f"{'feasible' if sc.get('feasible') else 'no plan found'} "
+                  f"({sc.get('status')})."]
     lines += ["", f"Warm re-solve of c1_rest_to_rest after a 5 cm goal change (alternating "
               f"goals, SQP from the previous solution): median "
               f"{warm['warm_solve_median_s'] * 1e3:.1f} ms solver time, "
