@@ -26,6 +26,18 @@ from cableplan import Anchor, CableSystem, FlatMap, Robot
 from cableplan.equilibrium import equilibrium_from_robots
 
 G = 9.81
+
+#: an anchored 4-point cable, one robot on the last point, carried 0.4 m sideways in 6 s (the
+#: rest shape turns round the anchor: the quasi-static guess's and the ladder's test problem)
+ANCHORED_A4 = {
+    "name": "a4", "cable": {"points": 4, "mass": 0.004, "rest_length": 0.15,
+                            "stiffness": 10.0, "damping": 0.002,
+                            "anchor": {"position": [0, 0, 0], "rest_length": 0.15,
+                                       "stiffness": 10.0}},
+    "robots": [{"name": "r4", "point": 4, "mass": 0.032, "thrust_max": 0.6}],
+    "task": {"duration": 6.0, "start": {"robots": {"r4": [0.35, -0.2, 0.4]}},
+             "goal": {"robots": {"r4": [0.35, 0.2, 0.4]}}},
+    "constraints": {"tension_min": 0.001, "floor": 0.0}}
 CF_INERTIA = (1.66e-5, 1.66e-5, 2.93e-5)
 
 # Table I of the paper (n = 6, about 1 m)

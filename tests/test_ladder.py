@@ -21,19 +21,11 @@ from cableplan.errors import InfeasibleError
 from cableplan.planner import Planner
 from cableplan.problem import parse_problem, rest_positions
 
-ANCHORED = {
-    "name": "a4", "cable": {"points": 4, "mass": 0.004, "rest_length": 0.15,
-                            "stiffness": 10.0, "damping": 0.002,
-                            "anchor": {"position": [0, 0, 0], "rest_length": 0.15,
-                                       "stiffness": 10.0}},
-    "robots": [{"name": "r4", "point": 4, "mass": 0.032, "thrust_max": 0.6}],
-    "task": {"duration": 6.0, "start": {"robots": {"r4": [0.35, -0.2, 0.4]}},
-             "goal": {"robots": {"r4": [0.35, 0.2, 0.4]}}},
-    "constraints": {"tension_min": 0.001}}
-
+from conftest import ANCHORED_A4
 
 def _problem(**edits):
-    d = copy.deepcopy(ANCHORED)
+    d = copy.deepcopy(ANCHORED_A4)
+    d["constraints"].pop("floor", None)
     for path, v in edits.items():
         node = d
         keys = path.split(".")

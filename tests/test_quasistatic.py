@@ -18,6 +18,7 @@ from cableplan.planner.quasistatic import Motion, timing_law
 from cableplan.planner.tracking import track_robots
 from cableplan.problem import parse_problem, rest_positions
 
+from conftest import ANCHORED_A4 as ANCHORED
 from conftest import G, chain, hand_forces, mbar_of
 
 
@@ -92,17 +93,6 @@ def test_timing_law_is_rest_to_rest():
         assert np.abs(d).max() < 1e-9 * scale
 
 
-ANCHORED = {
-    "name": "a4", "cable": {"points": 4, "mass": 0.004, "rest_length": 0.15,
-                            "stiffness": 10.0, "damping": 0.002,
-                            "anchor": {"position": [0, 0, 0], "rest_length": 0.15,
-                                       "stiffness": 10.0}},
-    "robots": [{"name": "r4", "point": 4, "mass": 0.032, "thrust_max": 0.6}],
-    "task": {"duration": 6.0, "start": {"robots": {"r4": [0.35, -0.2, 0.4]}},
-             "goal": {"robots": {"r4": [0.35, 0.2, 0.4]}}},
-    "constraints": {"tension_min": 0.001, "floor": 0.0}}
-
-
 def test_motion_shapes_are_rest_shapes_and_the_guess_is_close():
     prob = parse_problem(ANCHORED)
     P0, P1 = rest_positions(prob, prob.start), rest_positions(prob, prob.goal)
@@ -126,7 +116,6 @@ def test_motion_shapes_are_rest_shapes_and_the_guess_is_close():
 
 
 def test_straight_translation_is_the_minimum_snap_line():
-    d = dict(ANCHORED)
     d = {**ANCHORED, "cable": {k: v for k, v in ANCHORED["cable"].items() if k != "anchor"},
          "robots": [{"name": "a", "point": 1, "mass": 0.032, "thrust_max": 0.6},
                     {"name": "b", "point": 4, "mass": 0.032, "thrust_max": 0.6}],

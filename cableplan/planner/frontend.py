@@ -47,8 +47,9 @@ RESOLUTION = 0.025  # m of robot motion between the states checked along a motio
 
 def available() -> bool:
     """OMPL's Python bindings are importable."""
+    import importlib
     try:
-        import ompl.geometric  # noqa: F401
+        importlib.import_module("ompl.geometric")
     except ImportError:
         return False
     return True

@@ -23,8 +23,8 @@ from ..bspline import BSplineBasis
 from ..errors import EquilibriumError, InfeasibleError, ProblemError
 from ..flatness import ParametricSystem
 from ..jets import Jet
-from ..plan import Plan, dense_check
-from .callbacks import LagrangianHessian, Progress
+from ..plan import Plan
+from .callbacks import Progress
 from .constraints import FAMILIES
 from .derivatives import ConstraintDerivatives
 from .initial_guess import ruckig_guess, straight_guess, toppra_guess
@@ -35,7 +35,6 @@ __all__ = ["Planner", "solve", "resolve_segments"]
 log = logging.getLogger("cableplan")
 log.addHandler(logging.NullHandler())
 
-SQP_MAX_ITER = 12  # warm re-solves beyond this fall back to IPOPT
 PATH_WEIGHT = 1.0e4  # weight of mean squared path error (m^-2), relative to a unit snap term
 
 
@@ -349,44 +348,26 @@ class Planner:
         self.derivs._curvature_function()
         return time.perf_counter() - t0
 
-    def _sqp_solver(self):
-        """The warm re-solve: CasADi's SQP (sqpmethod) with DAQP (a dual active-set QP solver),
-        the exact Lagrangian Hessian (:class:`LagrangianHessian`) and the per-instant
-        Jacobian.  From the previous solution it converges quadratically: measured on c1 after
-        a 5 cm goal change, 3 iterations, 27 ms, against IPOPT's 14-19 iterations
-        (interior-point warm starts are weak).  qpOASES was as fast but prints a banner."""
-        if self._sqp is None:
-            X, Pp, f = self.nlp["x"], self.nlp["p"], self.nlp["f"]
-            self._hess_cb = LagrangianHessian(self)
-            g, jac = ((self.derivs.g, self.derivs.jac) if self.derivs.compiled else
-                      (self.nlp["g"], ca.jacobian(self.nlp["g"], X)))
-            jac_fg = ca.Function("nlp_jac_fg", [X, Pp], [f, ca.gradient(f, X), g, jac],
-                                 ["x", "p"], ["f", "grad_f_x", "g", "jac_g_x"])
-            self._sqp = ca.nlpsol(
-                "warm_sqp", "sqpmethod", self.nlp,
-                {"hess_lag": self._hess_cb, "jac_fg": jac_fg, "qpsol": "daqp",
-                 "qpsol_options": {"error_on_fail": False},
-                 "max_iter": SQP_MAX_ITER, "tol_pr": 1e-9, "tol_du": self.problem.solver["tol"],
-                 "print_time": False, "print_iteration": False, "print_header": False,
-                 "print_status": False, "error_on_fail": False})
-        return self._sqp
+    def finish(self, plan: Plan, start, goal, hover, refine: int, deadline=None) -> Plan:
+        """The dense check of a solve's result and its refinement (:func:`.refine.finish`)."""
+        from .refine import finish
+        return finish(self, plan, start, goal, hover, refine, deadline)
 
     def _exceeded_instants(self, plan, n: int | None = None) -> np.ndarray:
-        """Normalized instants of a dense grid where some NLP row exceeds its bounds."""
-        n = n or plan.info["check"]["grid_points"]
-        tau = np.linspace(0.0, 1.0, n)[1:-1]
-        Ms = self.basis.taylor_matrices(tau, self.K)
-        Y = np.concatenate([(M @ plan.coeffs[q]).T for q in self.outputs for M in Ms])
-        yaw = np.array([self.problem.yaw[r.name] for r in self.problem.system.robots])
-        G = np.asarray(self.derivs.row_function.map(tau.size)(
-            Y, np.full((1, tau.size), 1.0 / plan.duration), np.repeat(yaw[:, None], tau.size, 1),
-            np.repeat(self.theta[:, None], tau.size, 1)))
-        lb, ub = self.instant_rows
-        bad = np.any((G < lb[:, None]) | (G > ub[:, None]) | ~np.isfinite(G), axis=0)
-        idx = np.flatnonzero(bad)
-        if idx.size > self.N:  # a long stretch: every few of its instants is enough
-            idx = idx[np.linspace(0, idx.size - 1, self.N).astype(int)]
-        return tau[idx]
+        from .refine import exceeded_instants
+        return exceeded_instants(self, plan, n)
+
+    def _map_multipliers(self, coarse, lam):
+        from .refine import map_multipliers
+        return map_multipliers(self, coarse, lam)
+
+    def _sqp_solver(self):
+        from .warm import sqp_solver
+        return sqp_solver(self)
+
+    def _solve_warm(self, start, goal, hover, T, refine) -> Plan:
+        from .warm import solve_warm
+        return solve_warm(self, start, goal, hover, T, refine)
 
     def _on_compile(self, lib):
         if self.progress:
@@ -608,119 +589,6 @@ class Planner:
                     samples=self.N, compiled_derivatives=self.derivs.compiled,
                     degree=self.degree, segments=self.segments)
         return Plan(self.problem, self.basis, coeffs, T, info=info)
-
-    def finish(self, plan: Plan, start, goal, hover, refine: int, deadline=None) -> Plan:
-        """The dense check of a solve's result; an accepted plan that violates a limit
-        between collocation instants is re-solved with more instants (up to ``refine``
-        times).  Sets ``success`` and ``status`` (and remembers a success for warm starts)."""
-        chk = dense_check(plan)
-        plan.info["check"] = chk
-        fam = ("thrust", "tilt", "tension", "collision", "separation", "floor", "body_rate")
-        violated = any(chk[k] > 0 for k in fam) or not chk["finite"]
-        ok = plan.info.get("ipopt_success", False)
-        if ok and violated and refine > 0 and (deadline is None
-                                               or time.perf_counter() < deadline):
-            exceeded = self._exceeded_instants(plan)
-            lam = getattr(plan, "lam", None)
-            if lam is not None and exceeded.size and not plan.info.get("refined_warm"):
-                # first, the same instants plus those of the dense grid where a row of the NLP
-                # (with its margin) is exceeded, warm-started from the solution's multipliers
-                # (the old instants' rows keep theirs): a few iterations when the violation is
-                # a narrow peak (measured: c1_min_time's 6.27 rad/s body-rate peak)
-                tau2 = np.union1d(self.tau, exceeded)
-                warm = True
-            else:
-                # twice as many instants plus the exceeded ones, cold: a narrow peak between
-                # instants (seen: a 40 ms body-rate peak between instants 19 ms apart) gets
-                # an instant of its own
-                N2 = 2 * self.N
-                tau2 = np.union1d((np.arange(N2) + 0.5) / N2, exceeded)
-                warm = False
-            finer = Planner(self.problem, tau=tau2, progress=self.progress,
-                            segments=self.segments)
-            finer._scale = self._scale
-            x0 = finer._pack(plan.coeffs, plan.duration)
-            lam2 = finer._map_multipliers(self, lam) if warm else None
-            fp = finer.run(x0, start, goal, hover, plan.duration, plan.info["hessian"],
-                           lam=lam2, deadline=deadline)
-            fp.info["refined_warm"] = warm
-            fp = finer.finish(fp, start, goal, hover, refine - 1, deadline)
-            fp.info["solve_time_s"] += plan.info["solve_time_s"]
-            fp.info["iterations"] += plan.info["iterations"]
-            fp.info["refined_from_samples"] = self.N
-            fp.info.setdefault("refinements", []).insert(0, {
-                "samples": self.N, "iterations": plan.info["iterations"],
-                "status": plan.info["status"], "binding": chk["binding"]})
-            return fp
-        if ok and not violated:
-            plan.info.update(status="solved", success=True)
-            x = getattr(plan, "x", None)
-            if x is not None:
-                self._last = (x, *plan.lam)
-        elif ok:
-            plan.info.update(status=f"dense check failed: {chk['binding']}", success=False)
-        else:
-            plan.info.update(success=False)
-        plan.info["binding"] = chk["binding"] if not plan.info["success"] else None
-        return plan
-
-    def _map_multipliers(self, coarse, lam):
-        """(lam_x, lam_g) of ``coarse``'s solution on this planner's instants (a superset of
-        coarse's): the shared instants keep their rows' multipliers, the new ones start at 0."""
-        lam_x, lam_g = lam
-        m = coarse.m
-        out = np.zeros(self.ng)
-        idx = np.searchsorted(self.tau, coarse.tau)
-        if not np.allclose(self.tau[np.clip(idx, 0, self.N - 1)], coarse.tau, atol=1e-12):
-            return None
-        G = np.asarray(lam_g[:m * coarse.N]).reshape(coarse.N, m)
-        out[:m * self.N].reshape(self.N, m)[idx] = G
-        out[m * self.N:] = lam_g[m * coarse.N:]  # waypoint rows, same order
-        return np.asarray(lam_x, float), out
-
-    def _solve_warm(self, start, goal, hover, T, refine) -> Plan:
-        """A warm re-solve: SQP from the previous primal-dual solution; IPOPT (warm) if it
-        fails (measured on the duration search of c1_min_time: SQP between durations 5-40 %
-        apart failed every time, the active set changes too much)."""
-        x0, lam_x, lam_g = self._last
-        p_all = self.parameters(start, goal, hover, T)
-        args = dict(x0=x0, p=p_all, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg,
-                    lam_x0=lam_x, lam_g0=lam_g)
-        t0 = time.perf_counter()
-        try:
-            sqp = self._sqp_solver()
-            sol = sqp(**args)
-            st = sqp.stats()
-        except RuntimeError as exc:  # a failed Hessian callback or QP plugin: use IPOPT
-            log.warning("warm SQP failed (%s); IPOPT from the previous solution", exc)
-            sol, st = None, {"return_status": "error"}
-        iters = int(st.get("iter_count", 0))
-        ok = bool(st.get("success", False)) and st.get("return_status") == "Solve_Succeeded"
-        if ok:
-            x = np.asarray(sol["x"]).ravel()
-            info = {"status": "Solve_Succeeded", "ipopt_success": True,
-                    "ipopt_status": "Solve_Succeeded", "iterations": iters,
-                    "solve_time_s": time.perf_counter() - t0, "objective": float(sol["f"]),
-                    "method": "sqp", "hessian": "exact", "warm_start": True}
-            plan = self._plan(x, start, goal, T, info)
-            plan.x = x
-            plan.lam = (np.asarray(sol["lam_x"]).ravel(),
-                        np.asarray(sol["lam_g"]).ravel())
-        else:
-            if self.progress:
-                print(f"  warm SQP: {st.get('return_status')} after {iters} iterations; "
-                      "IPOPT from the previous solution", file=sys.stderr, flush=True)
-            plan = self.run(x0, start, goal, hover, T, "objective", lam=(lam_x, lam_g))
-            plan.info["iterations"] += iters
-            plan.info["solve_time_s"] = time.perf_counter() - t0
-        plan = self.finish(plan, start, goal, hover, refine)
-        plan.info["attempts"] = [{"strategy": f"warm re-solve ({plan.info['method']})",
-                                  "status": plan.info["status"],
-                                  "iterations": plan.info["iterations"],
-                                  "time_s": plan.info["solve_time_s"]}]
-        if plan.success:
-            plan.info["verdict"] = "solved"
-        return plan
 
 
 def solve(problem, progress: bool = False) -> Plan:
