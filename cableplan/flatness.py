@@ -261,16 +261,18 @@ def default_scheme(system: CableSystem) -> Scheme:
             runs.append(cur)
         runs = [r for r in runs if len(r) >= 2]
         if runs:
-            # pairs nearest the middle of the longest stretch(es); ties go to the pair
-            # needing the lowest derivative order (c3 on 1, 5, 9: (3, 4) needs 10, (2, 3) 12)
+            # every pair of consecutive robot-free points is a Result 3 candidate: the pair
+            # needing the lowest derivative order wins (n = 11 on 1, 6, 11: (4, 5) needs 12,
+            # the middle of the first stretch (3, 4) 14); ties go to the pairs nearest the
+            # middle of the longest stretch(es), then the lowest index
             longest = max(len(r) for r in runs)
-            cands = []
-            for r in runs:
-                if len(r) == longest:
-                    mid = (r[0] + r[-1]) / 2.0
-                    off = min(abs(i + 0.5 - mid) for i in r[:-1])
-                    cands += [i for i in r[:-1] if abs(i + 0.5 - mid) == off]
-            i = min(cands, key=lambda i: (_order_of(system, Scheme("pair", i)), i))
+            mids = [(r[0] + r[-1]) / 2.0 for r in runs if len(r) == longest]
+
+            def rank(i):
+                return (_order_of(system, Scheme("pair", i)),
+                        min(abs(i + 0.5 - m) for m in mids), i)
+
+            i = min((i for r in runs for i in r[:-1]), key=rank)
         else:  # no two consecutive free points: relax Result 3 (a pair with a robot)
             free = [q for q in range(1, system.n) if system.robot_at(q) is None]
             i = free[len(free) // 2] if free else system.n // 2

@@ -293,6 +293,30 @@ def test_default_flat_outputs(row):
     assert tuple(FlatMap(s, fm.outputs).outputs) == tuple(fm.outputs)
 
 
+@given(n=st.integers(4, 13), data=st.data())
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+def test_default_class_c_pair_has_the_lowest_order(n, data):
+    """Among the Result 3 pairs (two consecutive robot-free points), the default needs the
+    lowest derivative order (the oracle's count), e.g. n = 11 on 1, 6, 11: (4, 5) needs 12,
+    the middle of the first stretch (3, 4) would need 14."""
+    inner = data.draw(st.sets(st.integers(2, n - 1), max_size=min(2, n - 4)))
+    pts = sorted({1, n} | inner)
+    s = chain(n, {p: 0.032 for p in pts})
+    free = [i for i in range(1, n) if s.robot_at(i) is None and s.robot_at(i + 1) is None]
+    if not free:
+        return
+    fm = FlatMap(s)
+    orders = {i: propagate_orders(s, _paper_outputs(s, i))["torque"] for i in free}
+    assert fm.order == min(orders.values())
+    assert any(tuple(fm.outputs) == _paper_outputs(s, i) for i in free if orders[i] == fm.order)
+
+
+def test_default_outputs_n11_three_robots():
+    s = chain(11, {1: 0.032, 6: 0.032, 11: 0.032})
+    fm = FlatMap(s)
+    assert tuple(fm.outputs) == (4, 5, 7) and fm.order == 12
+
+
 @pytest.mark.parametrize("outputs,order", [((1, 2), 12), ((2, 3), 10), ((3, 4), 8),
                                            ((4, 5), 10), ((5, 6), 12)])
 def test_user_outputs_c1(outputs, order):
