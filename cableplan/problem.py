@@ -19,6 +19,8 @@ from .model import Anchor, CableSystem, Robot
 __all__ = ["Problem", "load_problem", "parse_problem", "parse_cable", "Obstacle",
            "PATH_TYPES"]
 
+#: snap weight when the objective names only a positive time weight (minimum time)
+SNAP_REGULARIZER = 1.0e-3
 PATH_TYPES = ("circle", "polynomial", "gaussian", "figure8")
 
 
@@ -347,9 +349,13 @@ def parse_problem(data: dict, source: str | None = None) -> Problem:
     obstacles = [_parse_obstacle(o, f"constraints.obstacles[{i}]")
                  for i, o in enumerate(c.get("obstacles") or [])]
     o = data.get("objective") or {}
-    _keys(o, "objective", ("snap", "time", "thrust"))
-    objective = {k: _num(o.get(k, d), f"objective.{k}", lo=0.0)
-                 for k, d in (("snap", 1.0), ("time", 0.0), ("thrust", 0.0))}
+    _keys(o, "objective", ("snap", "time", "thrust", "formation"))
+    # a time weight without a snap weight means minimum time: the snap term stays only as a
+    # small regularizer (see docs/problem-format.md, objective)
+    timed = _num(o.get("time", 0.0), "objective.time", lo=0.0) > 0
+    defaults = (("snap", SNAP_REGULARIZER if timed and "snap" not in o else 1.0),
+                ("time", 0.0), ("thrust", 0.0), ("formation", 0.0))
+    objective = {k: _num(o.get(k, d), f"objective.{k}", lo=0.0) for k, d in defaults}
     s = data.get("solver") or {}
     _keys(s, "solver", ("segments", "degree", "samples", "max_iter", "init", "dense_factor",
                         "tol", "hessian", "expand", "compile", "time_limit"))

@@ -36,6 +36,7 @@ log = logging.getLogger("cableplan")
 log.addHandler(logging.NullHandler())
 
 PATH_WEIGHT = 1.0e4  # weight of mean squared path error (m^-2), relative to a unit snap term
+FORMATION_LENGTH = 0.05  # m: a formation deviation of this size costs objective.formation
 
 
 def resolve_segments(problem) -> tuple[int, int]:
@@ -190,7 +191,11 @@ class Planner:
         self.theta = np.concatenate(theta_vals)
         thrust = ca.vertcat(*[J["robots"][r.name]["thrust"].c[0] for r in prob.system.robots])
         g_inst = ca.vertcat(*rows)
-        self.inst = ca.Function("instant", [ytau, s_sym, yaw0, theta], [g_inst, thrust])
+        # robots' positions relative to the first robot (the formation term of the objective)
+        r0 = prob.system.robots[0].point
+        rel = ca.vertcat(*[J["P"][r.point].c[0] - J["P"][r0].c[0]
+                           for r in prob.system.robots[1:]]) if nR > 1 else ca.SX(0, 1)
+        self.inst = ca.Function("instant", [ytau, s_sym, yaw0, theta], [g_inst, thrust, rel])
         self.inst_map = self.inst.map(N)
         self.m = g_inst.numel()
 
@@ -218,8 +223,8 @@ class Planner:
                 blocks.append(ca.mtimes(Bk[k], C[q]).T)
         Ytau = ca.vertcat(*blocks)  # (ny, N)
         TP = ca.MX.sym("theta", self.theta.size)
-        G, TH = self.inst_map(Ytau, ca.repmat(s, 1, N), ca.repmat(yawp, 1, N),
-                              ca.repmat(TP, 1, N))
+        G, TH, REL = self.inst_map(Ytau, ca.repmat(s, 1, N), ca.repmat(yawp, 1, N),
+                                   ca.repmat(TP, 1, N))
 
         # objective
         G4 = _sparse_dm(self.basis.gram(4))
@@ -250,6 +255,16 @@ class Planner:
             f += PATH_WEIGHT * err / N
         else:
             self.ref = ca.MX.sym("ref", 0, 0)
+        # formation: mean squared deviation of the robots' relative positions from the
+        # reference formation (start to goal, minimum-jerk blend), per FORMATION_LENGTH^2;
+        # its Hessian in the objective-Hessian solvers is the Gauss-Newton one
+        self.form_ref = ca.MX.sym("form_ref", REL.size1(), N)
+        self._form_resid = None
+        self._f_base = f  # the objective without the formation term
+        if w["formation"] > 0 and nR > 1:
+            self._form_resid = ca.vec(REL - self.form_ref) / FORMATION_LENGTH
+            self._form_weight = w["formation"] / N
+            f += self._form_weight * ca.sumsqr(self._form_resid)
 
         # waypoints (fixed duration): p_q(t_w) = position
         gw = []
@@ -260,7 +275,8 @@ class Planner:
         self.lbg = np.concatenate([np.tile(lb, N), np.zeros(3 * len(gw))])
         self.ubg = np.concatenate([np.tile(ub, N), np.zeros(3 * len(gw))])
         self.nx, self.ng = nx, g_all.numel()
-        pp = ca.vertcat(P, self.snap_scale, self.hover, ca.vec(self.ref), TP)
+        pp = ca.vertcat(P, self.snap_scale, self.hover, ca.vec(self.ref), ca.vec(self.form_ref),
+                        TP)
         self.nlp = {"x": X, "p": pp, "f": f, "g": g_all}
         self.Ytau_fun = ca.Function("Ytau", [X, pp], [Ytau])
         self.C_fun = ca.Function("C", [X, P], [ca.horzcat(*[C[q] for q in self.outputs])])
@@ -332,13 +348,38 @@ class Planner:
             X, Pp = self.nlp["x"], self.nlp["p"]
             lam_f = ca.MX.sym("lam_f")
             lam_g = ca.MX.sym("lam_g", self.nlp["g"].sparsity())
-            H = ca.triu(ca.hessian(self.nlp["f"], X)[0])
+            H = ca.triu(self.objective_hessian())
             opts["hess_lag"] = ca.Function("nlp_hess_l", [X, Pp, lam_f, lam_g], [lam_f * H],
                                            ["x", "p", "lam_f", "lam_g"],
                                            ["triu_hess_gamma_x_x"])
         opts["iteration_callback"] = self._callback()
         opts["show_eval_warnings"] = False
         return ca.nlpsol("planner", "ipopt", self.nlp, opts)
+
+    def objective_hessian(self):
+        """The objective's Hessian in X: exact for the snap/time/thrust/path terms, Gauss-Newton
+        for the formation term (no second derivatives of the flatness chain)."""
+        X = self.nlp["x"]
+        if self._form_resid is None:
+            return ca.hessian(self.nlp["f"], X)[0]
+        f0 = self._f_base
+        # J^T J instant by instant: rel_k depends on X only through the instant's Taylor
+        # coefficients y_k = JY_k X (JY constant), so J^T J = sum_k JY_k^T (A_k^T A_k) JY_k
+        # with A_k = d rel / d y at instant k (a small SX Jacobian, mapped over the instants)
+        ytau = ca.SX.sym("y", self.inst.size1_in(0))
+        ss, yw = ca.SX.sym("s"), ca.SX.sym("yaw", self.inst.size1_in(2))
+        th = ca.SX.sym("theta", self.inst.size1_in(3))
+        A = ca.jacobian(self.inst(ytau, ss, yw, th)[2], ytau)
+        AtA = ca.Function("AtA", [ytau, ss, yw, th], [ca.mtimes(A.T, A)]).map(self.N)
+        Ytau, _, _, s, yawp, TP, _ = self._deriv_args
+        M = AtA(Ytau, ca.repmat(s, 1, self.N), ca.repmat(yawp, 1, self.N),
+                ca.repmat(TP, 1, self.N))  # (ny, ny N)
+        ny = ytau.numel()
+        JY = ca.jacobian(ca.vec(Ytau), X)  # constant and sparse: y is linear in X
+        JY = ca.Function("JY", [X, self.nlp["p"]], [JY])(0, 0)
+        blocks = ca.diagcat(*ca.horzsplit(M, ny))
+        H_gn = ca.mtimes([JY.T, blocks, JY]) / FORMATION_LENGTH ** 2
+        return ca.hessian(f0, X)[0] + 2 * self._form_weight * H_gn
 
     def prepare_warm(self) -> float:
         """Build the warm re-solve's SQP now (else the first re-solve does: c1 0.07 s, c3
@@ -533,7 +574,27 @@ class Planner:
             R = self._path_ref(start, self.tau * T)
             ref = np.concatenate([R[q].T for q in self.path["points"]], axis=0).ravel(order="F")
         th = self.theta if theta is None else theta
-        return np.concatenate([P, [self._scale], hover, ref, th])
+        return np.concatenate([P, [self._scale], hover, ref, self._formation_ref(start, goal),
+                               th])
+
+    def _formation_ref(self, start, goal) -> np.ndarray:
+        """The reference formation at the instants (flattened like ``form_ref``): the robots'
+        positions relative to the first robot at rest at the start and at the goal, blended
+        by 10 s^3 - 15 s^4 + 6 s^5 of the normalized time s (constant with a free goal)."""
+        robots = self.problem.system.robots
+        if len(robots) < 2:
+            return np.zeros(0)
+
+        def rel(outputs, which):
+            Pr = self._check_rest(outputs, which)["p"][0]
+            return np.concatenate([Pr[r.point - 1] - Pr[robots[0].point - 1]
+                                   for r in robots[1:]])
+
+        a = rel(start, "start")
+        b = rel(goal, "goal") if goal is not None else a
+        u = self.tau
+        blend = u ** 3 * (10 - 15 * u + 6 * u ** 2)
+        return (a[:, None] + (b - a)[:, None] * blend[None, :]).ravel(order="F")
 
     def set_scale(self, C0: dict, start, goal, T):
         """Normalize the snap term by the first initial guess's (objective ~ 1)."""
