@@ -28,7 +28,7 @@ from scipy.integrate import solve_ivp
 from scipy.interpolate import CubicHermiteSpline
 
 from cableplan.equilibrium import equilibrium_from_robots
-from cableplan.generator import (FAMILIES, REQUIRED_MARGINS, generate_problem, problem_yaml,
+from cableplan.generator import (FAMILIES, SUITE, REQUIRED_MARGINS, generate_problem, problem_yaml,
                                  witness_plan)
 from cableplan.generator.sampling import Reject, draw_draft
 from cableplan.generator.statics import continuation_statics
@@ -367,3 +367,21 @@ def test_cli_out_must_be_a_file(monkeypatch, tmp_path, capsys):
                                str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "--out" in err
+
+
+@pytest.mark.parametrize("seed", [1, 7, 15])
+def test_suite_family_is_certified_and_in_range(seed):
+    """The suite's draws (any class, 0-3 obstacles, class c up to n 12 and 4 robots): valid,
+    the witness clean on the problem and on the tightened copy, obstacles on the straight
+    path, and the certificate's class the problem's own."""
+    problem, cert = generate_problem(seed, SUITE)
+    prob = parse_problem(problem)
+    assert prob.system.system_class == cert.system_class
+    assert len(prob.obstacles) == len(cert.obstacles) <= 3
+    assert 3 <= prob.system.n <= 12 and 1 <= len(prob.system.robots) <= 4
+    if prob.obstacles:
+        assert cert.straight_penetration_m > 0
+    keys = ("thrust", "tilt", "tension", "collision", "separation", "floor", "body_rate")
+    assert all(witness_plan(problem, cert).check()[k] == 0 for k in keys)
+    assert all(witness_plan(tightened(problem), cert).check()[k] == 0 for k in keys)
+    assert generate_problem(seed, SUITE).problem == problem  # deterministic

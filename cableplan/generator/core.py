@@ -52,6 +52,11 @@ __all__ = ["FAMILIES", "GenerationError", "Certificate", "GeneratedProblem",
 
 #: the families: class a (anchored), b (free end), c (both ends held), and with obstacles
 FAMILIES = ("a", "b", "c", "a_obstacle", "b_obstacle", "c_obstacle")
+#: the benchmark suite's family: per seed a class (a, b or c), 0-3 obstacles on the straight
+#: path, class c with n up to 12 and two to four robots (drawn from the seed like the rest)
+SUITE = "suite"
+#: obstacle counts of the suite and their probabilities
+SUITE_OBSTACLES = ((0, 1, 2, 3), (0.4, 0.3, 0.2, 0.1))
 #: highest derivative order drawn (class a with n = 8 needs 14)
 MAX_ORDER = 14
 #: longest duration a witness may take, s
@@ -163,11 +168,16 @@ def _check_rest(prob, P, name):
 def _draw_valid(rng, family: str, seed: int):
     """Draw a problem (without duration) whose start and goal are plausible rest states;
     returns (draft, data, problem, rest start, rest goal, obstacle descriptions)."""
-    cls, with_obstacles = family[0], family.endswith("_obstacle")
-    draft = draw_draft(rng, cls, far=with_obstacles)
+    if family == SUITE:
+        cls = str(rng.choice(["a", "b", "c"]))
+        n_obst = int(rng.choice(SUITE_OBSTACLES[0], p=SUITE_OBSTACLES[1]))
+        draft = draw_draft(rng, cls, far=n_obst > 0, wide=True)
+    else:
+        cls, with_obstacles = family[0], family.endswith("_obstacle")
+        draft = draw_draft(rng, cls, far=with_obstacles)
+        n_obst = int(rng.integers(1, 3)) if with_obstacles else 0
     data = draft.data
     data["name"] = f"generated_{family}_s{seed}"
-    n_obst = int(rng.integers(1, 3)) if with_obstacles else 0
     try:
         prob = parse_problem(data)
     except (ProblemError, NotFlatError) as exc:
@@ -292,7 +302,7 @@ def _attempt(rng, family: str, seed: int, attempt: int, segments: str):
             last = "the final check failed"
             continue
         cert = dict(
-            family=family, seed=int(seed), attempts=attempt, system_class=family[0],
+            family=family, seed=int(seed), attempts=attempt, system_class=prob.system.system_class,
             n=prob.system.n, robots={r.name: r.point for r in prob.system.robots},
             outputs=list(prob.outputs), derivative_order=K, degree=basis.degree,
             segments=basis.segments, segments_source="problem" if step else "default",
@@ -335,8 +345,9 @@ def generate_problem(seed: int, family: str, *, max_attempts: int = 60,
     ------
     ValueError for an unknown family or a bad seed; GenerationError when no draw succeeds.
     """
-    if family not in FAMILIES:
-        raise ValueError(f"family: expected one of {', '.join(FAMILIES)}, got {family!r}")
+    if family not in FAMILIES + (SUITE,):
+        raise ValueError(f"family: expected one of {', '.join(FAMILIES + (SUITE,))}, "
+                         f"got {family!r}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed: expected an integer >= 0, got {seed!r}")
     if segments not in ("auto", "default"):

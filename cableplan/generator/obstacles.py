@@ -128,7 +128,8 @@ def place_obstacles(rng, problem, start, goal, rest_start, rest_goal, count: int
     floor = 0.0 if problem.floor is None else float(problem.floor)
     moved = {q for q in range(1, problem.system.n + 1)
              if np.linalg.norm(rest_goal[q - 1] - rest_start[q - 1]) >= 0.25}
-    windows = [(0.3, 0.7)] if count == 1 else [(0.25, 0.45), (0.55, 0.75)]
+    windows = {1: [(0.3, 0.7)], 2: [(0.25, 0.45), (0.55, 0.75)],
+               3: [(0.2, 0.35), (0.42, 0.58), (0.65, 0.8)]}[count]
     out, desc = [], []
     ends = np.stack([rest_start, rest_goal])
     for lo, hi in windows:

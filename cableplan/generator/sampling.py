@@ -229,11 +229,19 @@ def _draw_b(rng, far):
     return cab, robots, start, goal, move, tags
 
 
-def _draw_c(rng, far):
-    n = int(rng.integers(4, 11))
-    table1 = bool(rng.random() < 0.35)
-    three = bool(rng.random() < 0.4)
-    pts = [1, n] if not three else [1, int(rng.integers(2, n)), n]
+def _draw_c(rng, far, wide=False):
+    if wide:  # the suite's wider range: n 4..12, two to four robots
+        n = int(rng.integers(4, 13))
+        table1 = bool(rng.random() < 0.35)
+        k = int(rng.integers(2, min(4, n - 2) + 1))
+        inner = sorted(int(q) for q in rng.choice(np.arange(2, n), size=k - 2, replace=False))
+        pts = [1] + inner + [n]
+        three = k > 2
+    else:
+        n = int(rng.integers(4, 11))
+        table1 = bool(rng.random() < 0.35)
+        three = bool(rng.random() < 0.4)
+        pts = [1, n] if not three else [1, int(rng.integers(2, n)), n]
     cab = _cable(rng, n, table1=table1)
     robots = [_crazyflie(rng, f"cf{i + 1}", p) for i, p in enumerate(pts)]
     rest = cab["rest_length"]
@@ -270,14 +278,16 @@ def _draw_c(rng, far):
 _DRAW = {"a": _draw_a, "b": _draw_b, "c": _draw_c}
 
 
-def draw_draft(rng, cls: str, far: bool = False) -> Draft:
+def draw_draft(rng, cls: str, far: bool = False, wide: bool = False) -> Draft:
     """Draw the physics and the rest-to-rest task of a class ``a``, ``b`` or ``c`` problem
-    (``far``: longer moves, room for obstacles mid-route).
+    (``far``: longer moves, room for obstacles mid-route; ``wide``: class c with n up to 12
+    and up to four robots, the suite's range).
 
     Raises :class:`Reject` for a draw outside the plausible range (checked later with the
     statics: here only the geometry of the draw itself).
     """
-    cab, robots, start, goal, move, tags = _DRAW[cls](rng, far)
+    cab, robots, start, goal, move, tags = (_draw_c(rng, far, wide=True) if wide and cls == "c"
+                                            else _DRAW[cls](rng, far))
     start = {k: np.array(_vec(v)) for k, v in start.items()}
     goal = {k: np.array(_vec(v)) for k, v in goal.items()}
     for pos in list(start.values()) + list(goal.values()):

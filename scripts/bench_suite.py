@@ -1,0 +1,209 @@
+"""Benchmark suite: the planner on seeded generated problems and on every shipped problem.
+
+The generated problems come from ``cableplan.generator.generate_problem(seed, "suite")``: per
+seed a class (a, b or c), 0 to 3 obstacles on the straight path, class c with n up to 12 and
+two to four robots, a duration drawn between 1.05x and 2x the witness's shortest passing
+duration (from comfortable to near the limit).  Each is feasible by construction (a witness
+motion passes the dense check with margins), so every verdict but ``solved`` with a clean
+dense check is a planner failure, and ``infeasible`` is a wrong verdict.  The shipped
+problems (``problems/*.yaml``, the issue variants a7_sideways, c1_sphere_low and
+c3_thin_cylinder among them) are solved as written.
+
+Each problem is solved by ``Planner(problem).solve()`` in a fresh Python process (see
+scripts/bench_robustness.py, whose runner this reuses), with ``solver.time_limit`` LIMIT and
+killed after LIMIT + 30 s.  The wall time includes building the NLP and the guide (statics,
+front end), not the interpreter start and the imports (a killed solve: the whole process).
+
+Writes OUT.md and OUT.json (default results/suite_benchmark).
+
+Run: python scripts/bench_suite.py [--seeds 100] [--seed-start 0] [--limit 60]
+     [--no-shipped] [--compile] [--out results/suite_benchmark]
+"""
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import platform
+import tempfile
+import time
+from datetime import datetime
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+_spec = importlib.util.spec_from_file_location("bench_robustness",
+                                               ROOT / "scripts" / "bench_robustness.py")
+rob = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(rob)
+VARIANTS = ("a7_sideways", "c1_sphere_low", "c3_thin_cylinder")
+
+
+def _pct(v, q):
+    v = [x for x in v if x is not None and np.isfinite(x)]
+    return float(np.percentile(v, q)) if v else None
+
+
+def _ok(res) -> bool:
+    chk = res.get("check") or {}
+    return res.get("verdict") == "solved" and bool(chk) and max(chk.values()) <= 0.0
+
+
+def _reason(res) -> str:
+    if _ok(res):
+        st = str(res.get("status", ""))
+        return "" if st == "solved" else st[:160]
+    chk = res.get("check") or {}
+    worst = [f"{k} {v:.3g} {rob.UNITS.get(k, '')}" for k, v in chk.items() if v > 0]
+    return (str(res.get("status", ""))[:160] + ("; dense check: " + ", ".join(worst)
+                                                if worst else ""))
+
+
+def _row(name, res, meta):
+    wall = res.get("wall_s")  # a killed child: the whole subprocess time
+    if res.get("child_wall_s") is not None and res.get("import_and_load_s") is not None:
+        wall = res["child_wall_s"] - res["import_and_load_s"]
+    return dict(name=name, **meta, verdict=res.get("verdict"), ok=_ok(res),
+                optimal=_ok(res) and str(res.get("status", "")) == "solved",
+                wall_s=wall, solve_time_s=res.get("solve_time_s"),
+                iterations=res.get("iterations"), reason=_reason(res),
+                check=res.get("check"))
+
+
+def _summary(rows):
+    n = len(rows)
+    ok = [r for r in rows if r["ok"]]
+    wall = [r["wall_s"] for r in rows]
+    return dict(problems=n, solved=len(ok), solved_pct=100.0 * len(ok) / max(n, 1),
+                optimal=sum(r["optimal"] for r in rows),
+                wrong_infeasible=sum(r["verdict"] == "infeasible" for r in rows),
+                wall_median_s=_pct(wall, 50), wall_p90_s=_pct(wall, 90),
+                wall_max_s=max((w for w in wall if w is not None), default=None),
+                over_60_s=sum(w is not None and w > 60 for w in wall),
+                iterations_median=_pct([r["iterations"] for r in ok], 50),
+                iterations_p90=_pct([r["iterations"] for r in ok], 90))
+
+
+def _f(x, nd=2):
+    return "-" if x is None else (f"{x:.{nd}f}" if isinstance(x, float) else str(x))
+
+
+def markdown(meta, rows, groups) -> str:
+    L = ["# Benchmark suite: generated feasible problems and the shipped ones", "",
+         f"{meta['date']}, {meta['machine']}, planner of commit `{meta['commit']}`; "
+         f"solver.time_limit {meta['limit']:g} s, solver.compile {meta['compile']}, one "
+         "problem at a time, each in a fresh process.", "",
+         "*solved*: verdict `solved` and a clean dense check (10x the collocation grid); "
+         "*optimal*: IPOPT converged (the rest are feasible plans returned at the time limit, "
+         "`optimal: false`).  *wall*: building the NLP and the guide plus the solve.  Every "
+         "generated problem is feasible (a certified witness), so each other verdict is a "
+         "planner failure; `infeasible` on one of them would be a wrong verdict.", "",
+         f"Reproduce: `{meta['command']}`; one problem: `cableplan generate --family suite "
+         "--seed S --out p.yaml && cableplan solve p.yaml --out out/p`.", "",
+         "## Summary", "",
+         "| group | problems | solved | optimal | wrong `infeasible` | wall median s | p90 | max "
+         "| over 60 s | iterations median (solved) | p90 |",
+         "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for g, s in groups.items():
+        L.append(f"| {g} | {s['problems']} | {s['solved']} ({s['solved_pct']:.0f} %) | "
+                 f"{s['optimal']} | {s['wrong_infeasible']} | {_f(s['wall_median_s'])} | "
+                 f"{_f(s['wall_p90_s'])} | {_f(s['wall_max_s'])} | {s['over_60_s']} | "
+                 f"{_f(s['iterations_median'], 0)} | {_f(s['iterations_p90'], 0)} |")
+    fails = [r for r in rows if not r["ok"]]
+    L += ["", f"## Failures ({len(fails)})", ""]
+    L += [f"- **{r['name']}** ({r.get('desc', '')}): {r['verdict']}: {r['reason']}"
+          for r in fails] or ["None."]
+    L += ["", "## Every problem", "",
+          "| problem | class | n | robots | order | obstacles | T s | T / shortest witness T "
+          "| verdict | solved | optimal | wall s | iterations | note |",
+          "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        L.append(f"| {r['name']} | {r.get('cls', '-')} | {r.get('n', '-')} | "
+                 f"{r.get('robots', '-')} | {r.get('order', '-')} | {r.get('obstacles', '-')} "
+                 f"| {_f(r.get('T'), 1)} | {_f(r.get('slack'))} | {r['verdict']} | "
+                 f"{'yes' if r['ok'] else 'no'} | {'yes' if r['optimal'] else 'no'} | "
+                 f"{_f(r['wall_s'], 1)} | {_f(r['iterations'])} | {r['reason'][:90]} |")
+    return "\n".join(L) + "\n"
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--seeds", type=int, default=100)
+    ap.add_argument("--seed-start", type=int, default=0)
+    ap.add_argument("--limit", type=float, default=60.0, help="solver.time_limit, s")
+    ap.add_argument("--no-shipped", action="store_true")
+    ap.add_argument("--compile", action="store_true")
+    ap.add_argument("--out", default=str(ROOT / "results" / "suite_benchmark"))
+    a = ap.parse_args(argv)
+    from cableplan.generator import GenerationError, generate_problem
+    from cableplan.problem import load_problem
+
+    jobs = []
+    for seed in range(a.seed_start, a.seed_start + a.seeds):
+        try:
+            g = generate_problem(seed, "suite")
+        except GenerationError as exc:
+            print(f"seed {seed}: generation failed: {exc}", flush=True)
+            continue
+        c = g.certificate
+        meta = dict(cls=c.system_class, n=c.n, robots=len(c.robots), order=c.derivative_order,
+                    obstacles=len(c.obstacles), T=c.duration_s, slack=c.duration_slack,
+                    group="generated", desc=f"class {c.system_class}, n {c.n}, "
+                    f"{len(c.robots)} robot(s), {len(c.obstacles)} obstacle(s)")
+        jobs.append((f"suite s{seed}", g.problem, meta))
+    if not a.no_shipped:
+        for path in sorted((ROOT / "problems").glob("*.yaml")):
+            d = yaml.safe_load(path.read_text())
+            if "task" not in d:
+                continue  # a cable file, not a problem
+            p = load_problem(path)
+            meta = dict(cls=p.system.system_class, n=p.system.n, robots=len(p.system.robots),
+                        order=p.flatmap.order, obstacles=len(p.obstacles), T=p.duration,
+                        slack=None, desc="shipped",
+                        group="issue variants" if path.stem in VARIANTS else "shipped")
+            jobs.append((path.stem, d, meta))
+    rows = []
+    out = Path(a.out)
+    with tempfile.TemporaryDirectory() as tmp:
+        for i, (name, data, meta) in enumerate(jobs):
+            data = json.loads(json.dumps(data))
+            s = data.setdefault("solver", {})
+            s["time_limit"] = a.limit
+            s["compile"] = bool(a.compile)
+            res = rob.solve_in_subprocess(data, a.limit + 30.0, Path(tmp), f"p{i}")
+            rows.append(_row(name, res, meta))
+            r = rows[-1]
+            print(f"[{i + 1}/{len(jobs)}] {name}: {r['verdict']} ok={r['ok']} "
+                  f"{_f(r['wall_s'], 1)} s {r['reason'][:80]}", flush=True)
+    groups = {}
+    for g in ("generated", "shipped", "issue variants"):
+        sel = [r for r in rows if r["group"] == g]
+        if sel:
+            groups[g] = _summary(sel)
+    for cls in ("a", "b", "c"):
+        sel = [r for r in rows if r["group"] == "generated" and r["cls"] == cls]
+        if sel:
+            groups[f"generated, class {cls}"] = _summary(sel)
+    for k in range(4):
+        sel = [r for r in rows if r["group"] == "generated" and r["obstacles"] == k]
+        if sel:
+            groups[f"generated, {k} obstacle(s)"] = _summary(sel)
+    cmd = "python scripts/bench_suite.py" + (f" --seeds {a.seeds}" if a.seeds != 100 else "") \
+        + (f" --seed-start {a.seed_start}" if a.seed_start else "") \
+        + (f" --limit {a.limit:g}" if a.limit != 60 else "") \
+        + (" --compile" if a.compile else "")
+    meta = dict(date=datetime.now().strftime("%Y-%m-%d %H:%M"), commit=rob._commit(),
+                machine=f"{platform.machine()}, 2 cores (shared)", limit=a.limit,
+                compile=bool(a.compile), command=cmd)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".json").write_text(json.dumps(dict(meta=meta, groups=groups, rows=rows),
+                                                   indent=1, default=str))
+    out.with_suffix(".md").write_text(markdown(meta, rows, groups))
+    print(f"wrote {out.with_suffix('.md')}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
