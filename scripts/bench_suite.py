@@ -22,6 +22,7 @@ Run: python scripts/bench_suite.py [--seeds 100] [--seed-start 0] [--limit 60]
 from __future__ import annotations
 
 import argparse
+import copy
 import importlib.util
 import json
 import platform
@@ -168,7 +169,7 @@ def main(argv=None) -> int:
     out = Path(a.out)
     with tempfile.TemporaryDirectory() as tmp:
         for i, (name, data, meta) in enumerate(jobs):
-            data = json.loads(json.dumps(data))
+            data = copy.deepcopy(data)
             s = data.setdefault("solver", {})
             s["time_limit"] = a.limit
             s["compile"] = bool(a.compile)

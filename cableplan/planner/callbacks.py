@@ -13,6 +13,8 @@ __all__ = ["Progress", "LagrangianHessian", "STATIONARY_WINDOW", "STATIONARY_REL
 STATIONARY_WINDOW = 10  # iterations
 STATIONARY_REL = 1e-4  # relative objective change over the window that counts as converged
 FEASIBLE_TOL = 1e-7  # largest constraint violation (in the rows' units) that counts as feasible
+STALL_MIN = 200  # iterations before a ladder attempt may be called stalled
+STALL_WINDOW = 150  # ... when its best infeasibility over this many did not halve
 
 
 class Progress(ca.Callback):
@@ -33,14 +35,32 @@ class Progress(ca.Callback):
         self.stopped = False
         self.stationary = False
         self.stop_when_stationary = True
+        self.stop_when_stalled = False
+        self.stalled = False
+        self.slow_s, self.slow, self.t_start = None, 0.0, time.perf_counter()
         self.last_x = None
         self.history = []  # (objective, infeasibility) per iteration of the current solve
         self.construct("progress", {})
 
-    def reset(self, deadline=None):
-        """Before a solve: its deadline, and a fresh history."""
+    def reset(self, deadline=None, stall=False, slow_s=None):
+        """Before a solve: its deadline, whether to stop it when stalled or when its
+        iterations take more than ``slow_s`` s on average, a fresh history."""
         self.deadline, self.stopped, self.stationary = deadline, False, False
+        self.stop_when_stalled, self.stalled = stall, False
+        self.slow_s, self.slow, self.t_start = slow_s, 0.0, time.perf_counter()
         self.last_x, self.history = None, []
+
+    def _stalled(self) -> bool:
+        """Still infeasible after STALL_MIN iterations, and the best infeasibility of the last
+        STALL_WINDOW iterations not half the best before them: the attempt is going nowhere
+        (measured: a free-end cable with a raised tension_min, 1000 exact-Hessian iterations
+        twice, 42 s, before more segments solved it in 11), so the ladder moves on."""
+        h = self.history
+        if len(h) < max(STALL_MIN, STALL_WINDOW + 1) or h[-1][1] <= FEASIBLE_TOL:
+            return False
+        recent = min(v for _, v in h[-STALL_WINDOW:])
+        before = min(v for _, v in h[:-STALL_WINDOW])
+        return recent > 0.5 * before
 
     def _stationary(self) -> bool:
         """Feasible and the objective moved less than STATIONARY_REL (relative) over the last
@@ -94,6 +114,14 @@ class Progress(ca.Callback):
         if self.stop_when_stationary and self._stationary():
             self.stationary = True
             return [1]
+        if self.stop_when_stalled and self._stalled():
+            self.stalled = True
+            return [1]
+        if self.slow_s is not None and len(self.history) >= 3:
+            per = (time.perf_counter() - self.t_start) / (len(self.history) - 1)
+            if per > self.slow_s:
+                self.slow = per
+                return [1]
         return [0]
 
 

@@ -36,6 +36,9 @@ from .guide import Guide, violation_score
 __all__ = ["solve_cold", "HOMOTOPY"]
 
 FIRST_CAP = 100  # iterations of an objective-Hessian attempt (it converges in ~10 or not at all)
+#: an exact-Hessian attempt whose iterations average more than this (s) is stopped and the
+#: ladder goes on with IPOPT's limited-memory Hessian (n = 12 with four robots: 16 s each)
+SLOW_ITERATION_S = 2.0
 HOMOTOPY = (0.25, 0.5, 0.75, 1.0)  # obstacle sizes of the homotopy
 
 
@@ -55,6 +58,7 @@ class _Ladder:
         self.attempts = []
         self.candidates = []  # (score, plan, strategy): every plan looked at
         self.solved = None
+        self.exact_slow = False  # the exact Hessian proved too slow: limited-memory instead
         for p in before:
             self._record(p.info["attempts"][0]["strategy"], p)
 
@@ -104,8 +108,19 @@ class _Ladder:
                 last=False, finish=True):
         if self.remaining() <= 0 or self.solved is not None:
             return None
+        if hessian == "exact" and self.exact_slow:
+            hessian, strategy = "lbfgs", strategy.replace("exact Hessian",
+                                                          "limited-memory Hessian")
         plan = planner.run(x0, self.start, self.goal, self.hover, self.T, hessian, lam=lam,
-                           max_iter=max_iter, deadline=self.share(last), theta=theta)
+                           max_iter=max_iter, deadline=self.share(last), theta=theta,
+                           stall=not last,
+                           slow_s=SLOW_ITERATION_S if hessian == "exact" else None)
+        if str(plan.info.get("status", "")).startswith("slow"):
+            plan.info.setdefault("success", False)
+            self._record(strategy, plan)
+            self.exact_slow = True
+            return self.attempt(strategy, planner, x0, "exact", lam=lam, theta=theta,
+                                max_iter=max_iter, last=last, finish=finish)
         if finish:
             plan = planner.finish(plan, self.start, self.goal, self.hover, self.refine,
                                   self.deadline)
@@ -253,6 +268,8 @@ def _homotopy(L, planner, x0, hessian):
     if fam is None or not cons:
         return
     off, size = fam
+    if hessian == "exact" and L.exact_slow:
+        hessian = "lbfgs"
     x, lam = x0, None
     t0, iters = time.perf_counter(), 0
     plan = None

@@ -318,13 +318,16 @@ class Planner:
     def solver(self, hessian: str = "objective", warm: bool = False,
                max_iter: int | None = None):
         """The IPOPT solver with the ``hessian`` ("objective": the objective's own Hessian,
-        convex, no curvature of the constraints; "exact": the Lagrangian's), built once."""
+        convex, no curvature of the constraints; "exact": the Lagrangian's; "lbfgs": IPOPT's
+        limited-memory approximation, for when the exact one is too slow), built once."""
         key = (hessian, warm, max_iter, self.derivs.compiled)
         if key not in self._solvers:
-            self._solvers[key] = self._make_solver(warm, max_iter, exact=hessian == "exact")
+            self._solvers[key] = self._make_solver(warm, max_iter, exact=hessian == "exact",
+                                                   lbfgs=hessian == "lbfgs")
         return self._solvers[key]
 
-    def _make_solver(self, warm: bool, max_iter: int | None = None, exact: bool = False):
+    def _make_solver(self, warm: bool, max_iter: int | None = None, exact: bool = False,
+                     lbfgs: bool = False):
         prob = self.problem
         ipopt = {"print_level": 0, "max_iter": max_iter or prob.solver["max_iter"],
                  "tol": prob.solver["tol"],
@@ -341,7 +344,9 @@ class Planner:
             # interpreted, the per-instant Jacobian is slower than CasADi's AD of the graph
             # (30 ms vs 22 ms on c1): only the compiled one replaces it
             opts["jac_g"] = self.jac_g
-        if not exact:
+        if lbfgs:
+            ipopt["hessian_approximation"] = "limited-memory"
+        elif not exact:
             # the snap/time/thrust objective's exact Hessian without the constraints' curvature:
             # convex, no regularization, and no second derivatives of the deep flatness chain
             # (measured: fewer iterations than the exact Hessian, each ~2x cheaper)
@@ -606,18 +611,20 @@ class Planner:
 
     def run(self, x0: np.ndarray, start, goal, hover, T: float, hessian: str = "objective",
             lam=None, max_iter: int | None = None, deadline: float | None = None,
-            theta=None) -> Plan:
+            theta=None, stall: bool = False, slow_s: float | None = None) -> Plan:
         """One IPOPT solve from ``x0`` (and multipliers ``lam`` = (lam_x, lam_g): a warm
         start); stops at ``deadline`` (perf_counter seconds).  Returns a Plan (no dense check
         yet) whose ``info`` has ``ipopt_success``, ``status``, ``iterations``, ... and ``x``,
-        ``lam`` (for warm starts of the next attempt)."""
+        ``lam`` (for warm starts of the next attempt).  ``stall``: stop when the infeasibility
+        stalls (see callbacks.Progress), for the ladder's attempts before its last; ``slow_s``:
+        stop after two iterations averaging more than this many seconds (status "slow")."""
         solver = self.solver(hessian, warm=lam is not None, max_iter=max_iter)
         p_all = self.parameters(start, goal, hover, T, theta)
         args = dict(x0=x0, p=p_all, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
         if lam is not None:
             args.update(lam_x0=lam[0], lam_g0=lam[1])
         cb = self._callback()
-        cb.reset(deadline)
+        cb.reset(deadline, stall=stall, slow_s=slow_s)
         t0 = time.perf_counter()
         sol = solver(**args)
         stats = solver.stats()
@@ -630,6 +637,10 @@ class Planner:
             ok, status = True, "Solve_Succeeded (objective stationary)"
         elif cb.stopped:
             status = "time limit"
+        elif cb.stalled:
+            status = "stalled (infeasibility not halved in 150 iterations)"
+        elif cb.slow:
+            status = f"slow ({cb.slow:.1f} s per iteration)"
         x = np.asarray(sol["x"]).ravel()
         info = {"status": status, "ipopt_success": ok, "ipopt_status": status,
                 "iterations": int(stats.get("iter_count", 0)),
