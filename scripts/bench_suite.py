@@ -27,7 +27,6 @@ import importlib.util
 import json
 import platform
 import tempfile
-import time
 from datetime import datetime
 from pathlib import Path
 

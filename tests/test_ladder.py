@@ -85,3 +85,41 @@ def test_a_feasible_guess_is_returned_when_no_solver_converges():
     th = S["robots"]["r4"]["thrust"]
     assert th.max() <= 0.6 and th.min() >= 0.0
     assert S["robots"]["r4"]["tilt"].max() <= np.radians(45)
+
+
+def _progress_with(history):
+    from cableplan.planner.callbacks import Progress
+    cb = Progress(1, 1, 0, np.zeros(1), np.zeros(1), verbose=False)
+    cb.reset(stall=True)
+    cb.history = list(history)
+    return cb
+
+
+def test_stall_rule():
+    """Stalled: infeasible after 200 iterations and not halved over the last 150; a slowly
+    but steadily falling infeasibility, a feasible iterate or a short run are not."""
+    flat = [(1.0, 0.5 + 0.01 * np.sin(k)) for k in range(220)]
+    assert _progress_with(flat)._stalled()
+    falling = [(1.0, 10.0 * 0.99 ** k) for k in range(400)]  # halves every ~69 iterations
+    assert not _progress_with(falling)._stalled()
+    assert not _progress_with(flat[:150])._stalled()
+    assert not _progress_with(flat + [(1.0, 0.0)])._stalled()
+
+
+def test_slow_exact_hessian_goes_on_with_limited_memory(monkeypatch):
+    """An exact-Hessian attempt slower than SLOW_ITERATION_S per iteration is stopped and the
+    ladder goes on with the limited-memory Hessian (here forced with a zero threshold on an
+    anchored chain, whose first attempt uses the exact Hessian); the plan still meets every
+    limit."""
+    from cableplan.planner import ladder
+    monkeypatch.setattr(ladder, "SLOW_ITERATION_S", 0.0)
+    d = copy.deepcopy(ANCHORED_A4)
+    d.setdefault("solver", {})["compile"] = False
+    plan = Planner(parse_problem(d)).solve()
+    att = plan.info["attempts"]
+    assert att[0]["status"].startswith("slow") and "exact Hessian" in att[0]["strategy"]
+    assert "limited-memory Hessian" in att[1]["strategy"]
+    assert not any("exact Hessian" in a["strategy"] for a in att[1:])
+    assert plan.success and plan.info["verdict"] == "solved"
+    chk = plan.check()
+    assert all(chk[k] == 0.0 for k in ("thrust", "tilt", "tension", "floor"))
