@@ -28,6 +28,7 @@ from .callbacks import Progress
 from .constraints import FAMILIES
 from .derivatives import ConstraintDerivatives
 from .initial_guess import ruckig_guess, straight_guess, toppra_guess
+from .objective import FORMATION_LENGTH
 from .paths import path_displacement
 
 __all__ = ["Planner", "solve", "resolve_segments"]
@@ -36,7 +37,6 @@ log = logging.getLogger("cableplan")
 log.addHandler(logging.NullHandler())
 
 PATH_WEIGHT = 1.0e4  # weight of mean squared path error (m^-2), relative to a unit snap term
-FORMATION_LENGTH = 0.05  # m: a formation deviation of this size costs objective.formation
 
 
 def resolve_segments(problem) -> tuple[int, int]:
@@ -362,29 +362,9 @@ class Planner:
         return ca.nlpsol("planner", "ipopt", self.nlp, opts)
 
     def objective_hessian(self):
-        """The objective's Hessian in X: exact for the snap/time/thrust/path terms, Gauss-Newton
-        for the formation term (no second derivatives of the flatness chain)."""
-        X = self.nlp["x"]
-        if self._form_resid is None:
-            return ca.hessian(self.nlp["f"], X)[0]
-        f0 = self._f_base
-        # J^T J instant by instant: rel_k depends on X only through the instant's Taylor
-        # coefficients y_k = JY_k X (JY constant), so J^T J = sum_k JY_k^T (A_k^T A_k) JY_k
-        # with A_k = d rel / d y at instant k (a small SX Jacobian, mapped over the instants)
-        ytau = ca.SX.sym("y", self.inst.size1_in(0))
-        ss, yw = ca.SX.sym("s"), ca.SX.sym("yaw", self.inst.size1_in(2))
-        th = ca.SX.sym("theta", self.inst.size1_in(3))
-        A = ca.jacobian(self.inst(ytau, ss, yw, th)[2], ytau)
-        AtA = ca.Function("AtA", [ytau, ss, yw, th], [ca.mtimes(A.T, A)]).map(self.N)
-        Ytau, _, _, s, yawp, TP, _ = self._deriv_args
-        M = AtA(Ytau, ca.repmat(s, 1, self.N), ca.repmat(yawp, 1, self.N),
-                ca.repmat(TP, 1, self.N))  # (ny, ny N)
-        ny = ytau.numel()
-        JY = ca.jacobian(ca.vec(Ytau), X)  # constant and sparse: y is linear in X
-        JY = ca.Function("JY", [X, self.nlp["p"]], [JY])(0, 0)
-        blocks = ca.diagcat(*ca.horzsplit(M, ny))
-        H_gn = ca.mtimes([JY.T, blocks, JY]) / FORMATION_LENGTH ** 2
-        return ca.hessian(f0, X)[0] + 2 * self._form_weight * H_gn
+        """The objective's Hessian in X (see :func:`.objective.objective_hessian`)."""
+        from .objective import objective_hessian
+        return objective_hessian(self)
 
     def prepare_warm(self) -> float:
         """Build the warm re-solve's SQP now (else the first re-solve does: c1 0.07 s, c3
@@ -583,23 +563,9 @@ class Planner:
                                th])
 
     def _formation_ref(self, start, goal) -> np.ndarray:
-        """The reference formation at the instants (flattened like ``form_ref``): the robots'
-        positions relative to the first robot at rest at the start and at the goal, blended
-        by 10 s^3 - 15 s^4 + 6 s^5 of the normalized time s (constant with a free goal)."""
-        robots = self.problem.system.robots
-        if len(robots) < 2:
-            return np.zeros(0)
-
-        def rel(outputs, which):
-            Pr = self._check_rest(outputs, which)["p"][0]
-            return np.concatenate([Pr[r.point - 1] - Pr[robots[0].point - 1]
-                                   for r in robots[1:]])
-
-        a = rel(start, "start")
-        b = rel(goal, "goal") if goal is not None else a
-        u = self.tau
-        blend = u ** 3 * (10 - 15 * u + 6 * u ** 2)
-        return (a[:, None] + (b - a)[:, None] * blend[None, :]).ravel(order="F")
+        """The reference formation at the instants (see :func:`.objective.formation_ref`)."""
+        from .objective import formation_ref
+        return formation_ref(self, start, goal)
 
     def set_scale(self, C0: dict, start, goal, T):
         """Normalize the snap term by the first initial guess's (objective ~ 1)."""

@@ -1,0 +1,56 @@
+"""The objective's formation term: its reference and the Gauss-Newton Hessian of the
+objective-Hessian solvers (the terms themselves are built in :meth:`Planner._build`)."""
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+__all__ = ["objective_hessian", "formation_ref", "FORMATION_LENGTH"]
+
+FORMATION_LENGTH = 0.05  # m: a formation deviation of this size costs objective.formation
+
+
+def objective_hessian(planner):
+    """The objective's Hessian in X: exact for the snap/time/thrust/path terms, Gauss-Newton
+    for the formation term (no second derivatives of the flatness chain)."""
+    X = planner.nlp["x"]
+    if planner._form_resid is None:
+        return ca.hessian(planner.nlp["f"], X)[0]
+    f0 = planner._f_base
+    # J^T J instant by instant: rel_k depends on X only through the instant's Taylor
+    # coefficients y_k = JY_k X (JY constant), so J^T J = sum_k JY_k^T (A_k^T A_k) JY_k
+    # with A_k = d rel / d y at instant k (a small SX Jacobian, mapped over the instants)
+    ytau = ca.SX.sym("y", planner.inst.size1_in(0))
+    ss, yw = ca.SX.sym("s"), ca.SX.sym("yaw", planner.inst.size1_in(2))
+    th = ca.SX.sym("theta", planner.inst.size1_in(3))
+    A = ca.jacobian(planner.inst(ytau, ss, yw, th)[2], ytau)
+    AtA = ca.Function("AtA", [ytau, ss, yw, th], [ca.mtimes(A.T, A)]).map(planner.N)
+    Ytau, _, _, s, yawp, TP, _ = planner._deriv_args
+    M = AtA(Ytau, ca.repmat(s, 1, planner.N), ca.repmat(yawp, 1, planner.N),
+            ca.repmat(TP, 1, planner.N))  # (ny, ny N)
+    ny = ytau.numel()
+    JY = ca.jacobian(ca.vec(Ytau), X)  # constant and sparse: y is linear in X
+    JY = ca.Function("JY", [X, planner.nlp["p"]], [JY])(0, 0)
+    blocks = ca.diagcat(*ca.horzsplit(M, ny))
+    H_gn = ca.mtimes([JY.T, blocks, JY]) / FORMATION_LENGTH ** 2
+    return ca.hessian(f0, X)[0] + 2 * planner._form_weight * H_gn
+
+
+def formation_ref(planner, start, goal) -> np.ndarray:
+    """The reference formation at the instants (flattened like ``form_ref``): the robots'
+    positions relative to the first robot at rest at the start and at the goal, blended
+    by 10 s^3 - 15 s^4 + 6 s^5 of the normalized time s (constant with a free goal)."""
+    robots = planner.problem.system.robots
+    if len(robots) < 2:
+        return np.zeros(0)
+
+    def rel(outputs, which):
+        Pr = planner._check_rest(outputs, which)["p"][0]
+        return np.concatenate([Pr[r.point - 1] - Pr[robots[0].point - 1]
+                               for r in robots[1:]])
+
+    a = rel(start, "start")
+    b = rel(goal, "goal") if goal is not None else a
+    u = planner.tau
+    blend = u ** 3 * (10 - 15 * u + 6 * u ** 2)
+    return (a[:, None] + (b - a)[:, None] * blend[None, :]).ravel(order="F")
