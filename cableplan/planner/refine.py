@@ -51,7 +51,7 @@ def finish(planner, plan: Plan, start, goal, hover, refine: int, deadline=None) 
         x0 = finer._pack(plan.coeffs, plan.duration)
         lam2 = map_multipliers(finer, planner, lam) if warm else None
         fp = finer.run(x0, start, goal, hover, plan.duration, plan.info["hessian"],
-                       lam=lam2, deadline=deadline)
+                       lam=lam2, deadline=deadline, stall=True)
         fp.info["refined_warm"] = warm
         fp = finer.finish(fp, start, goal, hover, refine - 1, deadline)
         fp.info["solve_time_s"] += plan.info["solve_time_s"]
