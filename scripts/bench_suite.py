@@ -30,7 +30,6 @@ import tempfile
 from datetime import datetime
 from pathlib import Path
 
-import numpy as np
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -39,11 +38,6 @@ _spec = importlib.util.spec_from_file_location("bench_robustness",
 rob = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(rob)
 VARIANTS = ("a7_sideways", "c1_sphere_low", "c3_thin_cylinder")
-
-
-def _pct(v, q):
-    v = [x for x in v if x is not None and np.isfinite(x)]
-    return float(np.percentile(v, q)) if v else None
 
 
 def _ok(res) -> bool:
@@ -79,15 +73,11 @@ def _summary(rows):
     return dict(problems=n, solved=len(ok), solved_pct=100.0 * len(ok) / max(n, 1),
                 optimal=sum(r["optimal"] for r in rows),
                 wrong_infeasible=sum(r["verdict"] == "infeasible" for r in rows),
-                wall_median_s=_pct(wall, 50), wall_p90_s=_pct(wall, 90),
+                wall_median_s=rob._pct(wall, 50), wall_p90_s=rob._pct(wall, 90),
                 wall_max_s=max((w for w in wall if w is not None), default=None),
                 over_60_s=sum(w is not None and w > 60 for w in wall),
-                iterations_median=_pct([r["iterations"] for r in ok], 50),
-                iterations_p90=_pct([r["iterations"] for r in ok], 90))
-
-
-def _f(x, nd=2):
-    return "-" if x is None else (f"{x:.{nd}f}" if isinstance(x, float) else str(x))
+                iterations_median=rob._pct([r["iterations"] for r in ok], 50),
+                iterations_p90=rob._pct([r["iterations"] for r in ok], 90))
 
 
 def markdown(meta, rows, groups) -> str:
@@ -108,9 +98,9 @@ def markdown(meta, rows, groups) -> str:
          "|---|---|---|---|---|---|---|---|---|---|---|"]
     for g, s in groups.items():
         L.append(f"| {g} | {s['problems']} | {s['solved']} ({s['solved_pct']:.0f} %) | "
-                 f"{s['optimal']} | {s['wrong_infeasible']} | {_f(s['wall_median_s'])} | "
-                 f"{_f(s['wall_p90_s'])} | {_f(s['wall_max_s'])} | {s['over_60_s']} | "
-                 f"{_f(s['iterations_median'], 0)} | {_f(s['iterations_p90'], 0)} |")
+                 f"{s['optimal']} | {s['wrong_infeasible']} | {rob._fmt(s['wall_median_s'])} | "
+                 f"{rob._fmt(s['wall_p90_s'])} | {rob._fmt(s['wall_max_s'])} | {s['over_60_s']} | "
+                 f"{rob._fmt(s['iterations_median'], 0)} | {rob._fmt(s['iterations_p90'], 0)} |")
     fails = [r for r in rows if not r["ok"]]
     L += ["", f"## Failures ({len(fails)})", ""]
     L += [f"- **{r['name']}** ({r.get('desc', '')}): {r['verdict']}: {r['reason']}"
@@ -122,9 +112,10 @@ def markdown(meta, rows, groups) -> str:
     for r in rows:
         L.append(f"| {r['name']} | {r.get('cls', '-')} | {r.get('n', '-')} | "
                  f"{r.get('robots', '-')} | {r.get('order', '-')} | {r.get('obstacles', '-')} "
-                 f"| {_f(r.get('T'), 1)} | {_f(r.get('slack'))} | {r['verdict']} | "
+                 f"| {rob._fmt(r.get('T'), 1)} | {rob._fmt(r.get('slack'))} | {r['verdict']} | "
                  f"{'yes' if r['ok'] else 'no'} | {'yes' if r['optimal'] else 'no'} | "
-                 f"{_f(r['wall_s'], 1)} | {_f(r['iterations'])} | {r['reason'][:90]} |")
+                 f"{rob._fmt(r['wall_s'], 1)} | {rob._fmt(r['iterations'])} | "
+                 f"{r['reason'][:90]} |")
     return "\n".join(L) + "\n"
 
 
@@ -176,7 +167,7 @@ def main(argv=None) -> int:
             rows.append(_row(name, res, meta))
             r = rows[-1]
             print(f"[{i + 1}/{len(jobs)}] {name}: {r['verdict']} ok={r['ok']} "
-                  f"{_f(r['wall_s'], 1)} s {r['reason'][:80]}", flush=True)
+                  f"{rob._fmt(r['wall_s'], 1)} s {r['reason'][:80]}", flush=True)
     groups = {}
     for g in ("generated", "shipped", "issue variants"):
         sel = [r for r in rows if r["group"] == g]

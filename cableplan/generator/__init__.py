@@ -6,8 +6,8 @@ obstacles on the straight path) and returns it as a SPEC dict together with a
 limit on the dense check.  See :mod:`cableplan.generator.core` for what the certificate proves
 and what it does not.
 """
-from .core import (FAMILIES, SUITE, Certificate, GeneratedProblem, GenerationError, generate_problem,
-                   problem_yaml, witness_plan)
+from .core import (FAMILIES, SUITE, Certificate, GeneratedProblem, GenerationError,
+                   generate_problem, problem_yaml, witness_plan)
 from .witness import REQUIRED_MARGINS
 
 __all__ = ["FAMILIES", "SUITE", "Certificate", "GeneratedProblem", "GenerationError",

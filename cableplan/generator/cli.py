@@ -15,7 +15,7 @@ import sys
 from pathlib import Path
 
 from ..errors import ProblemError
-from .core import FAMILIES, SUITE, GenerationError, generate_problem, problem_yaml
+from .core import ALL_FAMILIES, GenerationError, generate_problem, problem_yaml
 
 __all__ = ["register", "cmd_generate"]
 
@@ -69,7 +69,7 @@ def register(subparsers) -> argparse.ArgumentParser:
         description="Draw a planning problem of a family (class a, b or c, optionally with "
         "obstacles on the straight path) from a seed, build a witness motion that meets every "
         "limit on the dense check, and write the problem (without the witness).")
-    p.add_argument("--family", required=True, choices=FAMILIES + (SUITE,),
+    p.add_argument("--family", required=True, choices=ALL_FAMILIES,
                    help="a (anchored), b (free end), c (both ends held), *_obstacle, or "
                         "suite (any class, 0-3 obstacles, n up to 12, up to 4 robots)")
     p.add_argument("--seed", required=True, type=int, help="integer >= 0")

@@ -55,6 +55,8 @@ FAMILIES = ("a", "b", "c", "a_obstacle", "b_obstacle", "c_obstacle")
 #: the benchmark suite's family: per seed a class (a, b or c), 0-3 obstacles on the straight
 #: path, class c with n up to 12 and two to four robots (drawn from the seed like the rest)
 SUITE = "suite"
+#: every family ``generate_problem`` accepts
+ALL_FAMILIES = FAMILIES + (SUITE,)
 #: obstacle counts of the suite and their probabilities
 SUITE_OBSTACLES = ((0, 1, 2, 3), (0.4, 0.3, 0.2, 0.1))
 #: highest derivative order drawn (class a with n = 8 needs 14)
@@ -302,7 +304,8 @@ def _attempt(rng, family: str, seed: int, attempt: int, segments: str):
             last = "the final check failed"
             continue
         cert = dict(
-            family=family, seed=int(seed), attempts=attempt, system_class=prob.system.system_class,
+            family=family, seed=int(seed), attempts=attempt,
+            system_class=prob.system.system_class,
             n=prob.system.n, robots={r.name: r.point for r in prob.system.robots},
             outputs=list(prob.outputs), derivative_order=K, degree=basis.degree,
             segments=basis.segments, segments_source="problem" if step else "default",
@@ -345,9 +348,8 @@ def generate_problem(seed: int, family: str, *, max_attempts: int = 60,
     ------
     ValueError for an unknown family or a bad seed; GenerationError when no draw succeeds.
     """
-    if family not in FAMILIES + (SUITE,):
-        raise ValueError(f"family: expected one of {', '.join(FAMILIES + (SUITE,))}, "
-                         f"got {family!r}")
+    if family not in ALL_FAMILIES:
+        raise ValueError(f"family: expected one of {', '.join(ALL_FAMILIES)}, got {family!r}")
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ValueError(f"seed: expected an integer >= 0, got {seed!r}")
     if segments not in ("auto", "default"):

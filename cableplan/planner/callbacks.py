@@ -31,15 +31,8 @@ class Progress(ca.Callback):
         self.stream = stream
         self.verbose = verbose
         self.it = 0
-        self.deadline = None
-        self.stopped = False
-        self.stationary = False
         self.stop_when_stationary = True
-        self.stop_when_stalled = False
-        self.stalled = False
-        self.slow_s, self.slow, self.t_start = None, 0.0, time.perf_counter()
-        self.last_x = None
-        self.history = []  # (objective, infeasibility) per iteration of the current solve
+        self.reset()  # deadline, stop flags, history: (objective, infeasibility) per iteration
         self.construct("progress", {})
 
     def reset(self, deadline=None, stall=False, slow_s=None):

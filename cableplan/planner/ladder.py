@@ -104,11 +104,16 @@ class _Ladder:
         score = self._score(plan)
         self.candidates.append((score, plan, f"{strategy} (the guess itself)"))
 
+    def hessian(self, hessian: str) -> str:
+        """The Hessian an attempt asking for ``hessian`` gets: limited-memory for the exact
+        one once it proved too slow."""
+        return "lbfgs" if hessian == "exact" and self.exact_slow else hessian
+
     def attempt(self, strategy, planner, x0, hessian, lam=None, theta=None, max_iter=None,
                 last=False, finish=True):
         if self.remaining() <= 0 or self.solved is not None:
             return None
-        if hessian == "exact" and self.exact_slow:
+        if self.hessian(hessian) != hessian:
             hessian, strategy = "lbfgs", strategy.replace("exact Hessian",
                                                           "limited-memory Hessian")
         plan = planner.run(x0, self.start, self.goal, self.hover, self.T, hessian, lam=lam,
@@ -268,8 +273,7 @@ def _homotopy(L, planner, x0, hessian):
     if fam is None or not cons:
         return
     off, size = fam
-    if hessian == "exact" and L.exact_slow:
-        hessian = "lbfgs"
+    hessian = L.hessian(hessian)
     x, lam = x0, None
     t0, iters = time.perf_counter(), 0
     plan = None
