@@ -191,15 +191,11 @@ class Planner:
         self.theta = np.concatenate(theta_vals)
         thrust = ca.vertcat(*[J["robots"][r.name]["thrust"].c[0] for r in prob.system.robots])
         g_inst = ca.vertcat(*rows)
-        outs = [g_inst, thrust]
-        # with a formation term, the robots' positions relative to the first robot too (not
-        # otherwise: every evaluation of the map computes all its outputs)
-        self.formation = prob.objective["formation"] > 0 and nR > 1
-        if self.formation:
-            r0 = prob.system.robots[0].point
-            outs.append(ca.vertcat(*[J["P"][r.point].c[0] - J["P"][r0].c[0]
-                                     for r in prob.system.robots[1:]]))
-        self.inst = ca.Function("instant", [ytau, s_sym, yaw0, theta], outs)
+        # robots' positions relative to the first robot (the formation term of the objective)
+        r0 = prob.system.robots[0].point
+        rel = ca.vertcat(*[J["P"][r.point].c[0] - J["P"][r0].c[0]
+                           for r in prob.system.robots[1:]]) if nR > 1 else ca.SX(0, 1)
+        self.inst = ca.Function("instant", [ytau, s_sym, yaw0, theta], [g_inst, thrust, rel])
         self.inst_map = self.inst.map(N)
         self.m = g_inst.numel()
 
@@ -227,8 +223,8 @@ class Planner:
                 blocks.append(ca.mtimes(Bk[k], C[q]).T)
         Ytau = ca.vertcat(*blocks)  # (ny, N)
         TP = ca.MX.sym("theta", self.theta.size)
-        G, TH, *REL = self.inst_map(Ytau, ca.repmat(s, 1, N), ca.repmat(yawp, 1, N),
-                                    ca.repmat(TP, 1, N))
+        G, TH, REL = self.inst_map(Ytau, ca.repmat(s, 1, N), ca.repmat(yawp, 1, N),
+                                   ca.repmat(TP, 1, N))
 
         # objective
         G4 = _sparse_dm(self.basis.gram(4))
@@ -262,15 +258,13 @@ class Planner:
         # formation: mean squared deviation of the robots' relative positions from the
         # reference formation (start to goal, minimum-jerk blend), per FORMATION_LENGTH^2;
         # its Hessian in the objective-Hessian solvers is the Gauss-Newton one
+        self.form_ref = ca.MX.sym("form_ref", REL.size1(), N)
         self._form_resid = None
         self._f_base = f  # the objective without the formation term
-        if self.formation:
-            self.form_ref = ca.MX.sym("form_ref", REL[0].size1(), N)
-            self._form_resid = ca.vec(REL[0] - self.form_ref) / FORMATION_LENGTH
+        if w["formation"] > 0 and nR > 1:
+            self._form_resid = ca.vec(REL - self.form_ref) / FORMATION_LENGTH
             self._form_weight = w["formation"] / N
             f += self._form_weight * ca.sumsqr(self._form_resid)
-        else:
-            self.form_ref = ca.MX.sym("form_ref", 0, 0)
 
         # waypoints (fixed duration): p_q(t_w) = position
         gw = []

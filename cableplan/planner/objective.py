@@ -14,7 +14,7 @@ def objective_hessian(planner):
     """The objective's Hessian in X: exact for the snap/time/thrust/path terms, Gauss-Newton
     for the formation term (no second derivatives of the flatness chain)."""
     X = planner.nlp["x"]
-    if not planner.formation:
+    if planner._form_resid is None:
         return ca.hessian(planner.nlp["f"], X)[0]
     f0 = planner._f_base
     # J^T J instant by instant: rel_k depends on X only through the instant's Taylor
@@ -41,7 +41,7 @@ def formation_ref(planner, start, goal) -> np.ndarray:
     positions relative to the first robot at rest at the start and at the goal, blended
     by 10 s^3 - 15 s^4 + 6 s^5 of the normalized time s (constant with a free goal)."""
     robots = planner.problem.system.robots
-    if not planner.formation:
+    if len(robots) < 2:
         return np.zeros(0)
 
     def rel(outputs, which):
