@@ -123,3 +123,21 @@ def test_slow_exact_hessian_goes_on_with_limited_memory(monkeypatch):
     assert plan.success and plan.info["verdict"] == "solved"
     chk = plan.check()
     assert all(chk[k] == 0.0 for k in ("thrust", "tilt", "tension", "floor"))
+
+
+def test_initial_plan_on_another_basis_is_refitted():
+    """``solve(initial=plan)`` with a plan of another B-spline basis (here 12 segments into a
+    planner of 20) starts from the plan fitted onto the planner's basis: the first attempt is
+    the initial plan's, and the result meets every limit."""
+    d = copy.deepcopy(ANCHORED_A4)
+    d.setdefault("solver", {})["compile"] = False
+    prob = parse_problem(d)
+    first = Planner(prob).solve()
+    assert first.success
+    pl = Planner(prob, segments=first.basis.segments + 8)
+    plan = pl.solve(initial=first)
+    assert plan.basis.segments == first.basis.segments + 8
+    assert plan.info["attempts"][0]["strategy"].startswith("initial plan")
+    assert plan.success and plan.info["verdict"] == "solved"
+    chk = plan.check()
+    assert all(chk[k] == 0.0 for k in ("thrust", "tilt", "tension", "floor"))

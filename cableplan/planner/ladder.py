@@ -185,7 +185,7 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
     # 1. the primary guess
     motion = None
     if initial is not None:
-        strategy, C0 = "initial plan", initial.coeffs
+        strategy, C0 = "initial plan", _on_basis(initial, planner, start, goal)
         translation = True
     elif guide is None or prob.solver["init"] == "straight":
         _, C0 = planner._guess(start, goal, T)
@@ -264,6 +264,20 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
         L.attempt(f"{more.segments} segments, exact Hessian", more, more._pack(C, T),
                   "exact", last=True)
     return L.result()
+
+
+def _on_basis(plan, planner, start, goal) -> dict:
+    """``plan``'s output splines as control points of ``planner``'s basis: as they are when
+    the bases agree, else fitted (least squares, rest at the planner's start and goal) to the
+    plan sampled on a grid four times the planner's control points."""
+    b = plan.basis
+    if (b.degree, b.segments) == (planner.basis.degree, planner.basis.segments):
+        return plan.coeffs
+    tau = np.linspace(0.0, 1.0, 4 * planner.basis.size)
+    return {q: planner.basis.rest_fit(tau, b.evaluate(plan.coeffs[q], tau), start[q],
+                                      None if goal is None else goal[q], planner.K,
+                                      goal_free=goal is None)
+            for q in planner.outputs}
 
 
 def _homotopy(L, planner, x0, hessian):
