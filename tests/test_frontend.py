@@ -67,6 +67,21 @@ def test_straight_motion_is_blocked_and_the_path_clears_the_sphere(blocked):
         assert prob.system.tensions(P).min() >= prob.tension_min
 
 
+def test_searches_stop_once_a_path_is_as_short_as_any(blocked):
+    """The reported length is the path's own (summed largest coordinate step), never below the
+    start-to-goal bound; the searches go on only while no path reached that bound."""
+    prob, R0, R1, res = blocked
+    path, lengths = res["path"], res["lengths_m"]
+    own = float(np.abs(np.diff(path, axis=0)).max(axis=(1, 2)).sum())
+    assert res["length_m"] == pytest.approx(own) == pytest.approx(min(lengths))
+    bound = float(np.abs(R1 - R0).max())
+    assert res["shortest_possible_m"] == pytest.approx(bound)
+    assert min(lengths) >= bound * (1 - 1e-9)
+    assert 1 <= len(lengths) <= frontend.TRIES
+    at_bound = [i for i, v in enumerate(lengths) if v <= bound * (1 + 1e-9)]
+    assert not at_bound or at_bound == [len(lengths) - 1]
+
+
 def test_same_seed_same_path(blocked):
     prob, R0, R1, res = blocked
     again = frontend.search(prob, R0, R1, time_limit=10.0, seed=0)

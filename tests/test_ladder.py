@@ -109,12 +109,12 @@ def test_stall_rule():
 def test_slow_exact_hessian_goes_on_with_limited_memory(monkeypatch):
     """An exact-Hessian attempt slower than SLOW_ITERATION_S per iteration is stopped and the
     ladder goes on with the limited-memory Hessian (here forced with a zero threshold on an
-    anchored chain, whose first attempt uses the exact Hessian); the plan still meets every
-    limit."""
+    anchored chain, whose first attempt uses the exact Hessian with ``solver.hessian:
+    exact``); the plan still meets every limit."""
     from cableplan.planner import ladder
     monkeypatch.setattr(ladder, "SLOW_ITERATION_S", 0.0)
     d = copy.deepcopy(ANCHORED_A4)
-    d.setdefault("solver", {})["compile"] = False
+    d.setdefault("solver", {}).update(compile=False, hessian="exact")
     plan = Planner(parse_problem(d)).solve()
     att = plan.info["attempts"]
     assert att[0]["status"].startswith("slow") and "exact Hessian" in att[0]["strategy"]
@@ -141,3 +141,34 @@ def test_initial_plan_on_another_basis_is_refitted():
     assert plan.success and plan.info["verdict"] == "solved"
     chk = plan.check()
     assert all(chk[k] == 0.0 for k in ("thrust", "tilt", "tension", "floor"))
+
+
+def test_divergence_rule():
+    """Diverged: the violation above DIVERGED (1, in the rows' units) and above 100 times the
+    first iterate's; a start already that far off, or a modest excursion, is not."""
+    assert _progress_with([(1.0, 0.0), (1.0, 0.5), (1.0, 3.2)])._diverged()
+    assert not _progress_with([(1.0, 0.0), (1.0, 0.19)])._diverged()
+    assert not _progress_with([(1.0, 0.05), (1.0, 3.0)])._diverged()
+    assert _progress_with([(1.0, 0.05), (1.0, 6.0)])._diverged()
+    assert not _progress_with([])._diverged()
+
+
+def test_a_diverging_objective_hessian_attempt_hands_over_to_the_exact_hessian(monkeypatch):
+    """With the divergence threshold at zero, c1 round the low sphere (a rigid detour whose
+    objective-Hessian iterates leave the feasible region at once) stops its first attempt as
+    diverged after an iteration or two, and the exact Hessian from the same guess solves it;
+    the plan meets every limit on the dense check."""
+    from cableplan.planner import callbacks
+    monkeypatch.setattr(callbacks, "DIVERGED", 0.0)
+    monkeypatch.setattr(callbacks, "DIVERGED_FACTOR", 1.0)
+    from pathlib import Path
+    d = yaml.safe_load((Path(__file__).parents[1] / "problems" / "c1_sphere_low.yaml").read_text())
+    d.setdefault("solver", {})["compile"] = False
+    plan = Planner(parse_problem(d)).solve()
+    att = plan.info["attempts"]
+    assert att[0]["status"].startswith("diverged") and "objective Hessian" in att[0]["strategy"]
+    assert att[0]["iterations"] <= 3
+    assert "exact Hessian" in att[1]["strategy"]
+    assert plan.success and plan.info["verdict"] == "solved" and plan.info["optimal"]
+    chk = plan.check()
+    assert all(v == 0.0 for k, v in chk.items() if isinstance(v, float))

@@ -15,6 +15,13 @@ STATIONARY_REL = 1e-4  # relative objective change over the window that counts a
 FEASIBLE_TOL = 1e-7  # largest constraint violation (in the rows' units) that counts as feasible
 STALL_MIN = 200  # iterations before a ladder attempt may be called stalled
 STALL_WINDOW = 150  # ... when its best infeasibility over this many did not halve
+#: an attempt asked to stop on divergence stops when its constraint violation (in the rows'
+#: units: N, m, rad/s) exceeds this and DIVERGED_FACTOR times its first iterate's (the
+#: ladder's objective-Hessian attempts: those that converged stayed below 0.2; a
+#: three-robot cable that left the equilibrium manifold reached 3.2 at iteration 1 and 300 at
+#: 3, then spent 100 iterations there)
+DIVERGED = 1.0
+DIVERGED_FACTOR = 100.0
 
 
 class Progress(ca.Callback):
@@ -35,10 +42,12 @@ class Progress(ca.Callback):
         self.reset()  # deadline, stop flags, history: (objective, infeasibility) per iteration
         self.construct("progress", {})
 
-    def reset(self, deadline=None, stall=False, slow_s=None):
-        """Before a solve: its deadline, whether to stop it when stalled or when its
-        iterations take more than ``slow_s`` s on average, a fresh history."""
+    def reset(self, deadline=None, stall=False, slow_s=None, diverge=False):
+        """Before a solve: its deadline, whether to stop it when stalled, when its
+        iterations take more than ``slow_s`` s on average or (``diverge``) when it leaves the
+        feasible region far behind (see DIVERGED), a fresh history."""
         self.deadline, self.stopped, self.stationary = deadline, False, False
+        self.stop_when_diverged, self.diverged = diverge, False
         self.stop_when_stalled, self.stalled = stall, False
         self.slow_s, self.slow, self.t_start = slow_s, 0.0, time.perf_counter()
         self.last_x, self.history = None, []
@@ -54,6 +63,12 @@ class Progress(ca.Callback):
         recent = min(v for _, v in h[-STALL_WINDOW:])
         before = min(v for _, v in h[:-STALL_WINDOW])
         return recent > 0.5 * before
+
+    def _diverged(self) -> bool:
+        """The last iterate violates the constraints by more than DIVERGED and more than
+        DIVERGED_FACTOR times the first iterate did."""
+        h = self.history
+        return bool(h) and h[-1][1] > max(DIVERGED, DIVERGED_FACTOR * h[0][1])
 
     def _stationary(self) -> bool:
         """Feasible and the objective moved less than STATIONARY_REL (relative) over the last
@@ -106,6 +121,9 @@ class Progress(ca.Callback):
             return [1]
         if self.stop_when_stationary and self._stationary():
             self.stationary = True
+            return [1]
+        if self.stop_when_diverged and self._diverged():
+            self.diverged = True
             return [1]
         if self.stop_when_stalled and self._stalled():
             self.stalled = True

@@ -39,7 +39,9 @@ __all__ = ["available", "search", "smooth_path", "path_violation", "SearchResult
 log = logging.getLogger("cableplan")
 
 #: independent RRT-Connect searches; the shortest taut path wins (one search's detour can
-#: loop round an anchor where another lifts the cable over the obstacle)
+#: loop round an anchor where another lifts the cable over the obstacle); the searches stop
+#: early once one path is as short as any can be (measured on generated problems: half of
+#: them, each try 1-3 s of statics checks)
 TRIES = 3
 RESOLUTION = 0.025  # m of robot motion between the states checked along a motion (the
 # smoothed path is checked again every centimetre)
@@ -164,6 +166,10 @@ def _search_inprocess(problem, R0, R1, time_limit, seed, scale, kind="formation"
     out = SearchResult(path=None, status="no path", checks=checker.calls,
                        planner=f"RRTConnect ({kind} space, {dim}-D)")
     best = None
+    lengths = []
+    # a path's length (sum over its steps of the largest coordinate change of any robot) is
+    # at least the largest coordinate change from start to goal
+    bound = float(np.abs(np.asarray(R1) - np.asarray(R0)).max())
     for k in range(TRIES):
         if k:
             ssu.clear()  # another tree from the same (seeded) random stream
@@ -177,10 +183,14 @@ def _search_inprocess(problem, R0, R1, time_limit, seed, scale, kind="formation"
         del p
         path = tighten(checker, np.array([space_def.robots(q) for q in qs]))
         length = float(np.abs(np.diff(path, axis=0)).max(axis=(1, 2)).sum())
+        lengths.append(length)
         if best is None or length < best[0]:
             best = (length, path)
+        if length <= bound * (1.0 + 1e-9):
+            break  # as short as any path can be: another try could only tie
     if best is not None:
-        out.update(path=best[1], status="found", length_m=best[0])
+        out.update(path=best[1], status="found", length_m=best[0], lengths_m=lengths,
+                   shortest_possible_m=bound)
     out.update(time_s=time.perf_counter() - t0, checks=checker.calls)
     del start, goal, si, ssu, space, b
     return out

@@ -5,10 +5,9 @@ within ``solver.time_limit`` seconds (each IPOPT run is stopped at its share of 
 
 1. the primary guess: the quasi-static motion (straight, or the front end's detour when the
    straight motion runs into an obstacle), or the path's curve / the waypoints' minimum-snap
-   spline / ``initial``; with the objective's Hessian when the guess is a rigid translation
-   (c1-like moves: 12 iterations), else the exact Hessian (a shape change: the objective-only
-   model leaves the equilibrium manifold at the first step);
-2. the same guess with the exact Hessian (when 1 used the objective's);
+   spline / ``initial``; with the objective's Hessian (cheap; stopped when its iterates
+   diverge from the equilibrium manifold, see callbacks.DIVERGED);
+2. the same guess with the exact Hessian (when 1 used the objective's and did not solve);
 3. with obstacles: the front end's detour (when 1 went straight), the obstacle homotopy
    (obstacles and clearances grown from a quarter of their size to full size, each solve warm
    started from the last), another detour (another seed, larger margins);
@@ -110,7 +109,7 @@ class _Ladder:
         return "lbfgs" if hessian == "exact" and self.exact_slow else hessian
 
     def attempt(self, strategy, planner, x0, hessian, lam=None, theta=None, max_iter=None,
-                last=False, finish=True):
+                last=False, finish=True, diverge=False):
         if self.remaining() <= 0 or self.solved is not None:
             return None
         if self.hessian(hessian) != hessian:
@@ -119,7 +118,8 @@ class _Ladder:
         plan = planner.run(x0, self.start, self.goal, self.hover, self.T, hessian, lam=lam,
                            max_iter=max_iter, deadline=self.share(last), theta=theta,
                            stall=not last,
-                           slow_s=SLOW_ITERATION_S if hessian == "exact" else None)
+                           slow_s=SLOW_ITERATION_S if hessian == "exact" else None,
+                           diverge=diverge)
         if str(plan.info.get("status", "")).startswith("slow"):
             plan.info.setdefault("success", False)
             self._record(strategy, plan)
@@ -186,25 +186,25 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
     motion = None
     if initial is not None:
         strategy, C0 = "initial plan", _on_basis(initial, planner, start, goal)
-        translation = True
     elif guide is None or prob.solver["init"] == "straight":
         _, C0 = planner._guess(start, goal, T)
-        strategy, translation = "minimum-snap guess", True
+        strategy = "minimum-snap guess"
     else:
         motion = guide.primary
         C0, _, how = guide.guess(motion, planner.basis, planner.K, T, planner.N)
-        # the objective-only Hessian first when every rest shape on the way is the start's
-        # moved rigidly (c1 straight: 12 iterations; round a sphere on the front end's taut
-        # path: 54); from a shape change it left the manifold at the first steps (an anchored
-        # order-12 chain), so those start with the exact Hessian
         strategy = f"{_motion_strategy(motion)} ({how})"
-        translation = motion.rigid
     planner.set_scale(C0, start, goal, T)
     L.note_guess(strategy, planner, C0)
     x0 = planner._pack(C0, T)
-    h0 = "objective" if (hess_user == "objective" and translation) else "exact"
+    # the objective's Hessian first (no second derivatives of the flatness map: each
+    # iteration ~10x cheaper than the exact one; measured on generated problems with a shape
+    # change: s8 59 -> 33 iterations, s31 4.8 -> 1.6 s, s73 2.6 -> 0.4 s); its iterates may
+    # leave the equilibrium manifold (an anchored chain, c3_thin_cylinder's detour): the
+    # attempt then stops as diverged and the exact Hessian takes over from the same guess
+    h0 = hess_user
     L.attempt(f"{strategy}, {h0} Hessian", planner, x0, h0,
-              max_iter=min(FIRST_CAP, prob.solver["max_iter"]) if h0 == "objective" else None)
+              max_iter=min(FIRST_CAP, prob.solver["max_iter"]) if h0 == "objective" else None,
+              diverge=h0 == "objective")
 
     # 2. the exact Hessian from the same guess
     if h0 == "objective":
@@ -218,20 +218,22 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
             if det is not None:
                 C, _, how = guide.guess(det, planner.basis, planner.K, T, planner.N)
                 L.note_guess(_motion_strategy(det), planner, C)
-                hd = "objective" if (det.rigid and hess_user == "objective") else "exact"
+                hd = hess_user
                 L.attempt(f"{_motion_strategy(det)} ({how}), {hd} Hessian", planner,
                           planner._pack(C, T), hd,
-                          max_iter=FIRST_CAP if hd == "objective" else None)
+                          max_iter=FIRST_CAP if hd == "objective" else None,
+                          diverge=hd == "objective")
                 if hd == "objective":
                     L.attempt(f"{_motion_strategy(det)} ({how}), exact Hessian", planner,
                               planner._pack(C, T), "exact")
         elif motion.kind == "detour" and guide.straight is not None:
             C, _, _ = guide.guess(guide.straight, planner.basis, planner.K, T, planner.N)
             L.note_guess("quasi-static, straight through", planner, C)
-            hs = "objective" if (guide.straight.rigid and hess_user == "objective") else "exact"
+            hs = hess_user
             L.attempt(f"quasi-static, straight through, {hs} Hessian", planner,
                       planner._pack(C, T), hs,
-                      max_iter=FIRST_CAP if hs == "objective" else None)
+                      max_iter=FIRST_CAP if hs == "objective" else None,
+                      diverge=hs == "objective")
         if L.solved is None and L.remaining() > 0 and prob.obstacles:
             _homotopy(L, planner, x0, h0)
         if L.solved is None and L.remaining() > 0:

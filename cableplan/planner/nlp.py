@@ -577,20 +577,23 @@ class Planner:
 
     def run(self, x0: np.ndarray, start, goal, hover, T: float, hessian: str = "objective",
             lam=None, max_iter: int | None = None, deadline: float | None = None,
-            theta=None, stall: bool = False, slow_s: float | None = None) -> Plan:
+            theta=None, stall: bool = False, slow_s: float | None = None,
+            diverge: bool = False) -> Plan:
         """One IPOPT solve from ``x0`` (and multipliers ``lam`` = (lam_x, lam_g): a warm
         start); stops at ``deadline`` (perf_counter seconds).  Returns a Plan (no dense check
         yet) whose ``info`` has ``ipopt_success``, ``status``, ``iterations``, ... and ``x``,
         ``lam`` (for warm starts of the next attempt).  ``stall``: stop when the infeasibility
         stalls (see callbacks.Progress), for the ladder's attempts before its last; ``slow_s``:
-        stop after two iterations averaging more than this many seconds (status "slow")."""
+        stop after two iterations averaging more than this many seconds (status "slow");
+        ``diverge``: stop when the iterates leave the feasible region far behind (status
+        "diverged", see callbacks.DIVERGED)."""
         solver = self.solver(hessian, warm=lam is not None, max_iter=max_iter)
         p_all = self.parameters(start, goal, hover, T, theta)
         args = dict(x0=x0, p=p_all, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
         if lam is not None:
             args.update(lam_x0=lam[0], lam_g0=lam[1])
         cb = self._callback()
-        cb.reset(deadline, stall=stall, slow_s=slow_s)
+        cb.reset(deadline, stall=stall, slow_s=slow_s, diverge=diverge)
         t0 = time.perf_counter()
         sol = solver(**args)
         stats = solver.stats()
@@ -607,6 +610,9 @@ class Planner:
             status = "stalled (infeasibility not halved in 150 iterations)"
         elif cb.slow:
             status = f"slow ({cb.slow:.1f} s per iteration)"
+        elif cb.diverged:
+            status = (f"diverged (constraint violation {cb.history[-1][1]:.3g}, from "
+                      f"{cb.history[0][1]:.3g})")
         x = np.asarray(sol["x"]).ravel()
         info = {"status": status, "ipopt_success": ok, "ipopt_status": status,
                 "iterations": int(stats.get("iter_count", 0)),
