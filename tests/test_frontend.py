@@ -107,3 +107,24 @@ def test_blocked_problem_starts_from_the_detour_and_solves():
     S = plan.sample(np.linspace(0, plan.duration, 1500))
     prob = pl.problem
     assert min(_clearance(prob, P) for P in S["p"]) >= -1e-6
+
+
+def test_warm_start_memory_is_the_nearest_solved_shape(monkeypatch):
+    """The statics' warm start comes from the remembered configuration nearest in the largest
+    coordinate (brute force here), among the newest ones once the memory wrapped."""
+    from cableplan.planner import rest_check
+    monkeypatch.setattr(rest_check, "MEMORY", 8)
+    prob = parse_problem(C1_BLOCKED)
+    chk = RestChecker(prob, 0.0)
+    rng = np.random.default_rng(3)
+    Rs = [rng.uniform(-0.1, 0.1, (2, 3)) for _ in range(11)]
+    for k, R in enumerate(Rs):
+        chk._remember(R, np.full((6, 3), float(k)))
+    kept = list(range(4, 11))  # 8 stored, the oldest half dropped at the 9th: 4..10 remain
+    for _ in range(20):
+        q = rng.uniform(-0.1, 0.1, (2, 3))
+        d = [np.abs(Rs[k] - q).max() for k in kept]
+        k = kept[int(np.argmin(d))]
+        P = chk._nearest(q)
+        np.testing.assert_allclose(P, k + (q - Rs[k]).mean(axis=0)[None] + np.zeros((6, 3)))
+    assert chk._nearest(np.full((2, 3), 5.0)) is None  # farther than 0.3 m from any

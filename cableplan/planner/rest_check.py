@@ -50,6 +50,8 @@ def tightened(problem, scale: float = 1.0):
 
 #: families that constrain a rest shape (body rates are zero at rest)
 _STATIC = ("thrust", "tilt", "tension", "collision", "separation", "floor")
+#: solved rest shapes remembered for warm starts (the oldest half dropped when full)
+MEMORY = 4096
 
 
 class RestChecker:
@@ -72,22 +74,30 @@ class RestChecker:
         self.calls = 0
         # solved shapes, for warm starts from the nearest configuration solved before (OMPL
         # checks a motion's states in bisection order, and extends trees from old nodes)
-        self._R = np.zeros((0, 3 * len(self.names)))
+        # (column-major buffer: the nearest-neighbour scan is a few vector operations per
+        # coordinate, a fifth of the time of a row-wise max over a (k, 3 nR) array)
+        self._R = np.zeros((3 * len(self.names), MEMORY))
         self._P = []
 
     def _nearest(self, R):
-        if not self._P:
+        k = len(self._P)
+        if not k:
             return None
-        d = np.abs(self._R - R.ravel()[None]).max(axis=1)
+        r = R.ravel()
+        d = np.abs(self._R[0, :k] - r[0])
+        for j in range(1, r.size):
+            np.maximum(d, np.abs(self._R[j, :k] - r[j]), out=d)
         i = int(np.argmin(d))
         if d[i] > 0.3:
             return None
-        return self._P[i] + (R - self._R[i].reshape(R.shape)).mean(axis=0)[None]
+        return self._P[i] + (R - self._R[:, i].reshape(R.shape)).mean(axis=0)[None]
 
     def _remember(self, R, P):
-        if len(self._P) >= 4096:  # keep the newest half
-            self._R, self._P = self._R[2048:], self._P[2048:]
-        self._R = np.vstack([self._R, R.ravel()[None]])
+        if len(self._P) >= MEMORY:  # keep the newest half
+            h = MEMORY // 2
+            self._R[:, :h] = self._R[:, h:]
+            self._P = self._P[h:]
+        self._R[:, len(self._P)] = R.ravel()
         self._P.append(P)
 
     def shape(self, R: np.ndarray, guess: np.ndarray | None = None):
