@@ -34,7 +34,7 @@ from .guide import Guide, violation_score
 
 __all__ = ["solve_cold", "HOMOTOPY"]
 
-FIRST_CAP = 100  # iterations of an objective-Hessian attempt (it converges in ~10 or not at all)
+FIRST_CAP = 100  # iterations of an objective-Hessian attempt (those that converge: mostly 5-60)
 #: an exact-Hessian attempt whose iterations average more than this (s) is stopped and the
 #: ladder goes on with IPOPT's limited-memory Hessian (n = 12 with four robots: 16 s each)
 SLOW_ITERATION_S = 2.0
