@@ -109,7 +109,9 @@ class _Ladder:
         return "lbfgs" if hessian == "exact" and self.exact_slow else hessian
 
     def attempt(self, strategy, planner, x0, hessian, lam=None, theta=None, max_iter=None,
-                last=False, finish=True, diverge=False):
+                last=False, finish=True):
+        """One solve of the ladder, recorded; an objective-Hessian solve stops when it
+        diverges (see callbacks.DIVERGED), an exact-Hessian one when it is too slow."""
         if self.remaining() <= 0 or self.solved is not None:
             return None
         if self.hessian(hessian) != hessian:
@@ -119,7 +121,7 @@ class _Ladder:
                            max_iter=max_iter, deadline=self.share(last), theta=theta,
                            stall=not last,
                            slow_s=SLOW_ITERATION_S if hessian == "exact" else None,
-                           diverge=diverge)
+                           diverge=hessian == "objective")
         if str(plan.info.get("status", "")).startswith("slow"):
             plan.info.setdefault("success", False)
             self._record(strategy, plan)
@@ -201,13 +203,12 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
     # change: s8 59 -> 33 iterations, s31 4.8 -> 1.6 s, s73 2.6 -> 0.4 s); its iterates may
     # leave the equilibrium manifold (an anchored chain, c3_thin_cylinder's detour): the
     # attempt then stops as diverged and the exact Hessian takes over from the same guess
-    h0 = hess_user
-    L.attempt(f"{strategy}, {h0} Hessian", planner, x0, h0,
-              max_iter=min(FIRST_CAP, prob.solver["max_iter"]) if h0 == "objective" else None,
-              diverge=h0 == "objective")
+    L.attempt(f"{strategy}, {hess_user} Hessian", planner, x0, hess_user,
+              max_iter=min(FIRST_CAP, prob.solver["max_iter"])
+              if hess_user == "objective" else None)
 
     # 2. the exact Hessian from the same guess
-    if h0 == "objective":
+    if hess_user == "objective":
         L.attempt(f"{strategy}, exact Hessian", planner, x0, "exact")
 
     # 3. obstacles (or another limit broken at rest on the straight way): detour, homotopy,
@@ -218,24 +219,20 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
             if det is not None:
                 C, _, how = guide.guess(det, planner.basis, planner.K, T, planner.N)
                 L.note_guess(_motion_strategy(det), planner, C)
-                hd = hess_user
-                L.attempt(f"{_motion_strategy(det)} ({how}), {hd} Hessian", planner,
-                          planner._pack(C, T), hd,
-                          max_iter=FIRST_CAP if hd == "objective" else None,
-                          diverge=hd == "objective")
-                if hd == "objective":
+                L.attempt(f"{_motion_strategy(det)} ({how}), {hess_user} Hessian", planner,
+                          planner._pack(C, T), hess_user,
+                          max_iter=FIRST_CAP if hess_user == "objective" else None)
+                if hess_user == "objective":
                     L.attempt(f"{_motion_strategy(det)} ({how}), exact Hessian", planner,
                               planner._pack(C, T), "exact")
         elif motion.kind == "detour" and guide.straight is not None:
             C, _, _ = guide.guess(guide.straight, planner.basis, planner.K, T, planner.N)
             L.note_guess("quasi-static, straight through", planner, C)
-            hs = hess_user
-            L.attempt(f"quasi-static, straight through, {hs} Hessian", planner,
-                      planner._pack(C, T), hs,
-                      max_iter=FIRST_CAP if hs == "objective" else None,
-                      diverge=hs == "objective")
+            L.attempt(f"quasi-static, straight through, {hess_user} Hessian", planner,
+                      planner._pack(C, T), hess_user,
+                      max_iter=FIRST_CAP if hess_user == "objective" else None)
         if L.solved is None and L.remaining() > 0 and prob.obstacles:
-            _homotopy(L, planner, x0, h0)
+            _homotopy(L, planner, x0, hess_user)
         if L.solved is None and L.remaining() > 0:
             det = guide.motion("detour", seed=1)
             if det is not None:
