@@ -171,29 +171,29 @@ class Statics:
         if self.free.size == 0:
             return P
         scale = max(1.0, float(np.abs(self.loads).max()))
-        ok = self._newton(P, tol * scale, max_iter)
-        if not ok:  # a hard start (a far guess): scipy's trust region, then Newton again
+        H = self._newton(P, tol * scale, max_iter)
+        if H is None:  # a hard start (a far guess): scipy's trust region, then Newton again
             P = self._trust_region(P if guess is not None else
                                    _initial_guess(self.system, fixed))
-            ok = self._newton(P, tol * scale, max_iter)
-        E, g, H = self.energy(P)
-        if not ok or not np.all(np.isfinite(P)):
+            H = self._newton(P, tol * scale, max_iter)
+        if H is None or not np.all(np.isfinite(P)):
             raise EquilibriumError("the statics did not converge: no rest shape for these "
                                    "robot positions")
         if np.linalg.eigvalsh(H).min() < -1e-9:
             raise EquilibriumError("the rest shape for these robot positions is unstable")
         return P
 
-    def _newton(self, P, gtol, max_iter) -> bool:
-        """In place: damped Newton on the free points; True when |grad| <= gtol."""
+    def _newton(self, P, gtol, max_iter):
+        """In place: damped Newton on the free points; the energy's Hessian at the converged
+        P when |grad| <= gtol, else None."""
         free = self.free
         for _ in range(max_iter):
             E, g, H = self.energy(P)
             gn = np.abs(g).max()
             if not np.isfinite(gn):
-                return False
+                return None
             if gn <= gtol:
-                return True
+                return H
             shift = 0.0
             for _ in range(30):
                 try:
@@ -203,7 +203,7 @@ class Statics:
                 except np.linalg.LinAlgError:
                     shift = max(2.0 * shift, 1e-6 * max(1.0, np.abs(H).max()))
             else:
-                return False
+                return None
             step = -cho_solve(c, g, check_finite=False).reshape(-1, 3)
             x0 = P[free].copy()
             t, slope = 1.0, float(g @ step.ravel())
@@ -215,8 +215,9 @@ class Statics:
                 t *= 0.5
             else:
                 P[free] = x0
-                return False
-        return bool(np.abs(self.energy(P, hessian=False)[1]).max() <= gtol)
+                return None
+        E, g, H = self.energy(P)
+        return H if np.abs(g).max() <= gtol else None
 
     def _trust_region(self, P):
         free = self.free

@@ -72,7 +72,8 @@ def run_one(problem_path: str, out_path: str) -> int:
                        solve_time_s=float(info.get("solve_time_s", float("nan"))),
                        method=info.get("method"), samples=info.get("samples"),
                        check={k: float(chk[k]) for k in CHECK_KEYS if k in chk},
-                       binding=chk.get("binding"), attempts=info.get("attempts"))
+                       binding=chk.get("binding"), attempts=info.get("attempts"),
+                       compiled_derivatives=info.get("compiled_derivatives"))
     except Exception as exc:  # recorded, never raised: the benchmark goes on
         res.update(status=f"error: {type(exc).__name__}: {exc}", verdict="error")
     res["child_wall_s"] = time.perf_counter() - t0

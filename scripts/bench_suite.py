@@ -14,6 +14,13 @@ scripts/bench_robustness.py, whose runner this reuses), with ``solver.time_limit
 killed after LIMIT + 30 s.  The wall time includes building the NLP and the guide (statics,
 front end), not the interpreter start and the imports (a killed solve: the whole process).
 
+With ``--compile`` the constraint derivatives are compiled to C (``solver.compile: true``) and
+each problem is solved twice: first untimed, which compiles and caches every library its solve
+needs (one per topology and spline layout; gcc takes 5-60 s each), then timed, with the cache
+warm (the targets are for cached compiled derivatives, a user's second run of a problem).  A
+timed run that still had to compile (its first run took another path through the recovery
+ladder) is flagged ``gcc in the timed run``.  ``--warm-only`` runs the first pass alone.
+
 Writes OUT.md and OUT.json (default results/suite_benchmark).
 
 Run: python scripts/bench_suite.py [--seeds 100] [--seed-start 0] [--limit 60]
@@ -38,6 +45,13 @@ _spec = importlib.util.spec_from_file_location("bench_robustness",
 rob = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(rob)
 VARIANTS = ("a7_sideways", "c1_sphere_low", "c3_thin_cylinder")
+
+
+def _cached() -> set:
+    """The compiled libraries in the cache (to tell whether a timed run compiled)."""
+    from cableplan.compiled import cache_dir
+    d = cache_dir()
+    return set(d.glob("*.so")) if d.is_dir() else set()
 
 
 def _ok(res) -> bool:
@@ -125,7 +139,10 @@ def main(argv=None) -> int:
     ap.add_argument("--seed-start", type=int, default=0)
     ap.add_argument("--limit", type=float, default=60.0, help="solver.time_limit, s")
     ap.add_argument("--no-shipped", action="store_true")
-    ap.add_argument("--compile", action="store_true")
+    ap.add_argument("--compile", action="store_true",
+                    help="compiled derivatives, each problem solved once untimed first")
+    ap.add_argument("--warm-only", action="store_true",
+                    help="with --compile: only the untimed pass (fill the cache)")
     ap.add_argument("--out", default=str(ROOT / "results" / "suite_benchmark"))
     a = ap.parse_args(argv)
     from cableplan.generator import GenerationError, generate_problem
@@ -163,11 +180,28 @@ def main(argv=None) -> int:
             s = data.setdefault("solver", {})
             s["time_limit"] = a.limit
             s["compile"] = bool(a.compile)
+            if a.compile:  # untimed: compiles what this problem's solve needs (more time, as
+                # gcc's waits count in the time limit)
+                w = copy.deepcopy(data)
+                w["solver"]["time_limit"] = a.limit + 300.0
+                warm = rob.solve_in_subprocess(w, a.limit + 600.0, Path(tmp), f"w{i}")
+                if a.warm_only:
+                    print(f"[{i + 1}/{len(jobs)}] {name}: cache warmed in "
+                          f"{warm['wall_s']:.1f} s", flush=True)
+                    continue
+            before = _cached()
             res = rob.solve_in_subprocess(data, a.limit + 30.0, Path(tmp), f"p{i}")
             rows.append(_row(name, res, meta))
             r = rows[-1]
+            if a.compile:
+                r["warm_s"] = warm["wall_s"]
+                r["gcc_in_timed_run"] = bool(_cached() - before)
+                if r["gcc_in_timed_run"]:
+                    r["reason"] = ("gcc in the timed run; " + r["reason"]).rstrip("; ")
             print(f"[{i + 1}/{len(jobs)}] {name}: {r['verdict']} ok={r['ok']} "
                   f"{rob._fmt(r['wall_s'], 1)} s {r['reason'][:80]}", flush=True)
+    if a.warm_only:
+        return 0
     groups = {}
     for g in ("generated", "shipped", "issue variants"):
         sel = [r for r in rows if r["group"] == g]

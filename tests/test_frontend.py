@@ -126,5 +126,52 @@ def test_warm_start_memory_is_the_nearest_solved_shape(monkeypatch):
         d = [np.abs(Rs[k] - q).max() for k in kept]
         k = kept[int(np.argmin(d))]
         P = chk._nearest(q)
-        np.testing.assert_allclose(P, k + (q - Rs[k]).mean(axis=0)[None] + np.zeros((6, 3)))
+        # each point moved by the blend of the two end robots' displacements along the chain
+        u = np.arange(6)[:, None] / 5.0
+        dR = q - Rs[k]
+        np.testing.assert_allclose(P, k + (1 - u) * dR[0] + u * dR[1])
     assert chk._nearest(np.full((2, 3), 5.0)) is None  # farther than 0.3 m from any
+
+
+def test_blend_weights_follow_the_chain():
+    """Each point moves with the held points (and the fixed anchor) on either side of it,
+    linearly along the chain; past the last held point, with it."""
+    from cableplan.planner.rest_check import _blend_weights
+    from tests.conftest import chain
+    from cableplan.model import Anchor
+    W = _blend_weights(chain(7, {2: 0.03, 5: 0.03}))  # free ends on both sides
+    np.testing.assert_allclose(W, [[1, 0], [1, 0], [2 / 3, 1 / 3], [1 / 3, 2 / 3], [0, 1],
+                                   [0, 1], [0, 1]])
+    W = _blend_weights(chain(4, {4: 0.03}, anchor=Anchor((0, 0, 0), 0.15, 10.0)))
+    np.testing.assert_allclose(W[:, 0], [0.25, 0.5, 0.75, 1.0])  # the anchor does not move
+    W = _blend_weights(chain(5, {5: 0.03}))
+    np.testing.assert_allclose(W, np.ones((5, 1)))  # a free end: a rigid shift
+
+
+def test_blended_warm_start_is_closer_than_a_rigid_shift():
+    """Moving one end robot of a two-robot cable: the blended warm start puts the robots'
+    points where they are and the free points nearer the new rest shape than the old shape
+    shifted by the robots' mean displacement."""
+    prob = parse_problem(C1_BLOCKED)
+    chk = RestChecker(prob, 0.0)
+    R = np.array([[0.0, -0.2, 1.0], [0.0, 0.2, 1.0]])
+    P = chk.shape(R)
+    rng = np.random.default_rng(0)
+    for _ in range(10):
+        Q = R + np.vstack([np.zeros(3), rng.uniform(-0.05, 0.05, 3)])
+        truth = chk.statics.solve(dict(zip(chk.names, Q)), guess=P)
+        blended = chk._nearest(Q)
+        rigid = P + (Q - R).mean(axis=0)[None]
+        np.testing.assert_allclose(blended[[0, 5]], Q)  # the robots' points exactly
+        assert np.abs(blended - truth)[1:5].max() < np.abs(rigid - truth)[1:5].max()
+
+
+def test_repeated_configurations_are_answered_from_memory():
+    prob = parse_problem(C1_BLOCKED)
+    chk = RestChecker(prob, 1.0)
+    R_ok = np.array([[0.0, -0.2, 1.0], [0.0, 0.2, 1.0]])
+    R_bad = np.array([[0.8, -0.2, 1.0], [0.8, 0.2, 1.0]])  # the cable through the sphere
+    answers = [chk.valid(R) for R in (R_ok, R_bad, R_ok.copy(), R_bad.copy())]
+    assert answers == [True, False, True, False]
+    assert (chk.calls, chk.repeats) == (2, 2)
+    assert chk.valid(R_ok + 1e-12) and chk.calls == 3  # another configuration: decided anew

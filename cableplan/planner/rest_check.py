@@ -54,6 +54,35 @@ _STATIC = ("thrust", "tilt", "tension", "collision", "separation", "floor")
 MEMORY = 4096
 
 
+def _blend_weights(system) -> np.ndarray:
+    """(n, nR) weights moving each cable point with the robots: a point between two held
+    points (or the anchor and a held point) moves by the linear blend of their displacements
+    along the chain, a point beyond the last held one moves with it.  The robots' points of
+    a warm start moved so are exact, and its statics need fewer Newton steps than from a
+    rigid shift by the robots' mean displacement (measured on a two-robot class-c search:
+    3.5 instead of 4.0 Hessians per solve)."""
+    n = system.n
+    handles = sorted((r.point - 1, j) for j, r in enumerate(system.robots))
+    if system.anchor is not None:
+        handles = [(-1, None)] + handles
+    W = np.zeros((n, len(system.robots)))
+    for i in range(n):
+        below = [h for h in handles if h[0] <= i]
+        above = [h for h in handles if h[0] >= i]
+        if not below:
+            a = b = above[0]
+        elif not above:
+            a = b = below[-1]
+        else:
+            a, b = below[-1], above[0]
+        u = 0.0 if a[0] == b[0] else (i - a[0]) / (b[0] - a[0])
+        if a[1] is not None:
+            W[i, a[1]] += 1.0 - u
+        if b[1] is not None:
+            W[i, b[1]] += u
+    return W
+
+
 class RestChecker:
     """Rest shapes and their limits for robot configurations of one problem.
 
@@ -72,12 +101,15 @@ class RestChecker:
         fams = [c(self.limits) for c in FAMILIES]
         self.families = [c for c in fams if c.active and c.family in _STATIC]
         self.calls = 0
+        self.repeats = 0
+        self._decided = {}  # configuration bytes -> valid
         # solved shapes, for warm starts from the nearest configuration solved before (OMPL
         # checks a motion's states in bisection order, and extends trees from old nodes)
         # (column-major buffer: the nearest-neighbour scan is a few vector operations per
         # coordinate, a fifth of the time of a row-wise max over a (k, 3 nR) array)
         self._R = np.zeros((3 * len(self.names), MEMORY))
         self._P = []
+        self._W = _blend_weights(problem.system)
 
     def _nearest(self, R):
         k = len(self._P)
@@ -90,7 +122,7 @@ class RestChecker:
         i = int(np.argmin(d))
         if d[i] > 0.3:
             return None
-        return self._P[i] + (R - self._R[:, i].reshape(R.shape)).mean(axis=0)[None]
+        return self._P[i] + self._W @ (R - self._R[:, i].reshape(R.shape))
 
     def _remember(self, R, P):
         if len(self._P) >= MEMORY:  # keep the newest half
@@ -106,8 +138,10 @@ class RestChecker:
         if guess is None:
             guess = self._nearest(R)
         try:
+            # the balance to 1e-6 N (x the largest load): positions to ~1e-7 m, far inside
+            # the margins; one Newton step fewer than 1e-8 from a warm start
             P = self.statics.solve(dict(zip(self.names, R)), guess=guess, max_iter=40,
-                                   tol=1e-8)
+                                   tol=1e-6)
         except EquilibriumError:
             if guess is None:
                 return None
@@ -132,7 +166,23 @@ class RestChecker:
         return best
 
     def valid(self, R) -> bool:
-        """The robots at R (nR, 3) leave a stable rest shape meeting every tightened limit."""
+        """The robots at R (nR, 3) leave a stable rest shape meeting every tightened limit.
+
+        Remembered per configuration (bitwise): a search checks a quarter of its states more
+        than once (measured: 1,695 of 6,522 on a generated free-end problem; OMPL checks a
+        motion's end state again as a tree node, the path tightening re-checks unchanged
+        motions), and a repeat is answered as first decided.  ``calls`` counts the states
+        decided, ``repeats`` the answers from memory."""
+        R = np.asarray(R, float)
+        key = R.tobytes()
+        known = self._decided.get(key)
+        if known is not None:
+            self.repeats += 1
+            return known
         self.calls += 1
         P = self.shape(R)
-        return P is not None and self.worst(P)[0] <= 0.0
+        ok = P is not None and self.worst(P)[0] <= 0.0
+        if len(self._decided) >= 16 * MEMORY:
+            self._decided.clear()
+        self._decided[key] = ok
+        return ok
