@@ -358,7 +358,7 @@ def parse_problem(data: dict, source: str | None = None) -> Problem:
     objective = {k: _num(o.get(k, d), f"objective.{k}", lo=0.0) for k, d in defaults}
     s = data.get("solver") or {}
     _keys(s, "solver", ("segments", "degree", "samples", "max_iter", "init", "dense_factor",
-                        "tol", "hessian", "expand", "compile", "time_limit"))
+                        "tol", "hessian", "expand", "compile", "time_limit", "stationary"))
     deg = s.get("degree", "auto")
     if deg != "auto":
         deg = _int(deg, "solver.degree", lo=flatmap.order + 1)
@@ -377,7 +377,8 @@ def parse_problem(data: dict, source: str | None = None) -> Problem:
               "expand": s.get("expand", False),
               "compile": s.get("compile", "auto"),
               "time_limit": _num(s.get("time_limit", 120.0), "solver.time_limit", lo=0,
-                                 lo_open=True)}
+                                 lo_open=True),
+              "stationary": _num(s.get("stationary", 1e-3), "solver.stationary", lo=0)}
     if solver["hessian"] not in ("objective", "exact"):
         raise ProblemError("solver.hessian", "objective or exact", solver["hessian"])
     if not isinstance(solver["expand"], bool):

@@ -19,7 +19,9 @@ each problem is solved twice: first untimed, which compiles and caches every lib
 needs (one per topology and spline layout; gcc takes 5-60 s each), then timed, with the cache
 warm (the targets are for cached compiled derivatives, a user's second run of a problem).  A
 timed run that still had to compile (its first run took another path through the recovery
-ladder) is flagged ``gcc in the timed run``.  ``--warm-only`` runs the first pass alone.
+ladder, or its first run stopped at the time limit before the ladder got there) is flagged
+``gcc in the timed run``.  ``--warm-only`` runs the first pass alone, ``--no-warm`` the second
+alone (on a cache a ``--warm-only`` run filled).
 
 Writes OUT.md and OUT.json (default results/suite_benchmark).
 
@@ -143,6 +145,8 @@ def main(argv=None) -> int:
                     help="compiled derivatives, each problem solved once untimed first")
     ap.add_argument("--warm-only", action="store_true",
                     help="with --compile: only the untimed pass (fill the cache)")
+    ap.add_argument("--no-warm", action="store_true",
+                    help="with --compile: no untimed pass (the cache was filled by --warm-only)")
     ap.add_argument("--out", default=str(ROOT / "results" / "suite_benchmark"))
     a = ap.parse_args(argv)
     from cableplan.generator import GenerationError, generate_problem
@@ -180,11 +184,9 @@ def main(argv=None) -> int:
             s = data.setdefault("solver", {})
             s["time_limit"] = a.limit
             s["compile"] = bool(a.compile)
-            if a.compile:  # untimed: compiles what this problem's solve needs (more time, as
-                # gcc's waits count in the time limit)
-                w = copy.deepcopy(data)
-                w["solver"]["time_limit"] = a.limit + 300.0
-                warm = rob.solve_in_subprocess(w, a.limit + 600.0, Path(tmp), f"w{i}")
+            warm = {"wall_s": None}
+            if a.compile and not a.no_warm:  # untimed: compiles what this solve needs
+                warm = rob.solve_in_subprocess(data, a.limit + 600.0, Path(tmp), f"w{i}")
                 if a.warm_only:
                     print(f"[{i + 1}/{len(jobs)}] {name}: cache warmed in "
                           f"{warm['wall_s']:.1f} s", flush=True)

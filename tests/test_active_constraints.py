@@ -162,14 +162,18 @@ def test_separation_binds():
 
 @pytest.mark.slow
 def test_floor_binds():
-    """The paper's class b cable (robots on 2 and 5, the free end 1) turning by 90 deg in
-    4 s: point 4, between the output p3 and robot 5 and no flat output itself, sags far below
-    every rest shape mid-way; the floor set between the two."""
+    """The paper's class b cable (robots on 2 and 5, the free end 1) moved 0.4 m sideways in
+    4 s with its output point 3 pinned 0.2 m below its rest height mid-way: without a floor,
+    the plan takes robot 5 below the ground; the floor, set half-way between that and the rest
+    shapes' lowest point, is met and ridden."""
+    from cableplan.planner.constraints.floor import FloorConstraint
     d = yaml.safe_load((PROBLEMS / "b_paper.yaml").read_text())
     d["task"] = {"duration": 4.0,
                  "start": {"robots": {"cf1": [0.6, 0.0, 1.2], "cf2": [1.4, 0.0, 1.2]}},
-                 "goal": {"robots": {"cf1": [1.0, -0.4, 1.2], "cf2": [1.0, 0.4, 1.2]}}}
+                 "goal": {"robots": {"cf1": [0.6, 0.4, 1.2], "cf2": [1.4, 0.4, 1.2]}},
+                 "waypoints": [{"t": 2.0, "point": 3, "position": [0.9, 0.2, 0.5]}]}
     d["constraints"]["robot_separation_min"] = 0.05
+    d["constraints"]["floor"] = None
 
     def lowest(plan):
         return _dense(plan)["p"][..., 2].min()
@@ -177,12 +181,9 @@ def test_floor_binds():
     free = _solve(d)
     S = _dense(free)
     z_free, z_rest = lowest(free), min(S["p"][0, :, 2].min(), S["p"][-1, :, 2].min())
-    assert z_free < z_rest - 0.05, (z_free, z_rest)
-    assert S["p"][..., 2].min(axis=0).argmin() == 3  # point 4
+    assert z_free < z_rest - 0.3, (z_free, z_rest)
     limit = 0.5 * (z_free + z_rest)
     d["constraints"]["floor"] = float(limit)
     plan = _solve(d, initial=free)
     assert plan.check()["floor"] == 0.0
-    # the optimum keeps point 4 above the floor by other means than riding it (its lowest
-    # point is then the rest shape's): only the limit's being met is asserted here
-    assert z_free < limit <= lowest(plan) + 1e-12
+    _ride(z_free, limit, lowest(plan), margin=FloorConstraint.margin)

@@ -77,9 +77,11 @@ def test_searches_stop_once_a_path_is_as_short_as_any(blocked):
     bound = float(np.abs(R1 - R0).max())
     assert res["shortest_possible_m"] == pytest.approx(bound)
     assert min(lengths) >= bound * (1 - 1e-9)
-    assert 1 <= len(lengths) <= frontend.TRIES
+    assert 1 <= len(lengths) <= res["tries"] <= frontend.TRIES
     at_bound = [i for i, v in enumerate(lengths) if v <= bound * (1 + 1e-9)]
-    assert not at_bound or at_bound == [len(lengths) - 1]
+    if at_bound:  # the earliest at the bound is reported; no try began after it ended
+        assert res["length_m"] == lengths[at_bound[0]]
+        assert res["tries"] <= max(frontend.workers(), at_bound[0] + 1)
 
 
 def test_same_seed_same_path(blocked):
@@ -175,3 +177,16 @@ def test_repeated_configurations_are_answered_from_memory():
     assert answers == [True, False, True, False]
     assert (chk.calls, chk.repeats) == (2, 2)
     assert chk.valid(R_ok + 1e-12) and chk.calls == 3  # another configuration: decided anew
+
+
+def test_without_fork_the_tries_run_in_process(blocked, monkeypatch):
+    """No ``fork`` start method: the same tries one after another in this process."""
+    prob, R0, R1, _ = blocked
+
+    def no_fork(method):
+        raise ValueError(method)
+
+    monkeypatch.setattr(frontend.mp, "get_context", no_fork)
+    res = frontend.search(prob, R0, R1, time_limit=10.0, seed=0)
+    assert res["status"] == "found" and res["length_m"] >= res["shortest_possible_m"]
+    np.testing.assert_allclose(res["path"][[0, -1]], [R0, R1])

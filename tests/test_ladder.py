@@ -143,6 +143,41 @@ def test_initial_plan_on_another_basis_is_refitted():
     assert all(chk[k] == 0.0 for k in ("thrust", "tilt", "tension", "floor"))
 
 
+def test_stationary_rule():
+    """Converged: feasible over the last STATIONARY_WINDOW (5) iterations and the objective
+    moved less than ``stationary_rel`` (relative) over them; an infeasible iterate in the
+    window, a larger move, or a short history is not."""
+    flat = [(1.0, 0.3)] * 2 + [(f, 0.0) for f in (0.2260, 0.22595, 0.2259, 0.22585, 0.2258,
+                                                    0.22578)]
+    assert _progress_with(flat)._stationary()  # 2.2e-4 over the last 5: 9.7e-4 relative
+    cb = _progress_with(flat)
+    cb.stationary_rel = 1e-4
+    assert not cb._stationary()
+    assert not _progress_with(flat[:-1] + [(0.2259, 1e-3)])._stationary()
+    assert not _progress_with(flat[:-1] + [(0.2, 0.0)])._stationary()
+    assert not _progress_with(flat[-5:])._stationary()
+    assert not _progress_with(flat[:-1])._stationary()  # the 6-th last is 1.0
+    # an exact-Hessian solve: a tenth of the change over 10 iterations
+    cb = _progress_with([(0.5, 0.0)] * 6 + [(0.2259, 0.0)] * 5)
+    cb.linear = False
+    assert not cb._stationary()
+    cb.history = [(0.22592, 0.0)] + [(0.2259, 0.0)] * 10
+    assert cb._stationary()  # 9e-5 relative over 10
+    cb.history = [(0.2262, 0.0)] + [(0.2259, 0.0)] * 10
+    assert not cb._stationary()  # 1.3e-3
+
+
+def test_stationary_zero_runs_to_ipopt_tol():
+    """``solver.stationary: 0`` turns the stop off: the solve ends on IPOPT's own test."""
+    d = copy.deepcopy(ANCHORED_A4)
+    d["solver"] = {"compile": False, "stationary": 0}
+    planner = Planner(parse_problem(d))
+    cb = planner._callback()
+    assert not cb.stop_when_stationary
+    plan = planner.solve()
+    assert plan.success and "stationary" not in plan.info["status"]
+
+
 def test_divergence_rule():
     """Diverged: the violation above DIVERGED (1, in the rows' units) and above 100 times the
     first iterate's; a start already that far off, or a modest excursion, is not."""
@@ -169,3 +204,15 @@ def test_a_diverging_objective_hessian_attempt_hands_over_to_the_exact_hessian(m
     assert plan.success and plan.info["verdict"] == "solved" and plan.info["optimal"]
     chk = plan.check()
     assert all(chk[k] == 0.0 for k in ("thrust", "tilt", "tension", "floor"))
+
+
+def test_no_attempt_exceeds_max_iter():
+    """``solver.max_iter`` bounds every attempt of the ladder, the later objective-Hessian
+    attempts (straight through, after the detour) included."""
+    from tests.test_frontend import C1_BLOCKED
+    d = copy.deepcopy(C1_BLOCKED)
+    d["solver"] = {"compile": False, "max_iter": 3, "time_limit": 20}
+    plan = Planner(parse_problem(d)).solve()
+    att = plan.info["attempts"]
+    assert any("straight through" in a["strategy"] for a in att), att
+    assert all(a["iterations"] <= 3 for a in att), att

@@ -15,6 +15,8 @@ Each shipped problem is solved once per session (:func:`solved`, shared with tes
 """
 from __future__ import annotations
 
+import dataclasses
+
 import functools
 import itertools
 import math
@@ -313,7 +315,9 @@ def test_c1_warm_resolve_after_goal_change(c1):
     # and it finds the optimum a cold IPOPT solve of the moved goal finds
     assert plan2.info["method"] == "sqp", plan2.info["method"]
     assert plan2.info["iterations"] <= 6
-    cold = Planner(prob).solve(goal=goal)
+    # (the cold solve run to IPOPT's tol, not stopped when its objective is stationary)
+    tight = dataclasses.replace(prob, solver={**prob.solver, "stationary": 0.0})
+    cold = Planner(tight).solve(goal=goal)
     assert cold.info["method"] == "ipopt" and cold.success
     assert plan2.info["snap"] == pytest.approx(cold.info["snap"], rel=1e-6)  # unscaled
     for q in plan2.coeffs:

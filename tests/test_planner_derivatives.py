@@ -134,7 +134,7 @@ def test_numbers_are_parameters_of_the_generated_code():
     np.testing.assert_allclose(G[:, fam == "thrust"], thrust, rtol=1e-9)
     np.testing.assert_allclose(G[:, fam == "tension"], S["tension"], rtol=1e-9, atol=1e-12)
     sphere = G[:, fam == "collision"][:, :prob.system.n]  # the cable points come first
-    margin = 5e-3
+    margin = 8e-3  # the obstacle rows' margin (ObstacleConstraint.margin, documented)
     cl = np.array([0.12 if prob.system.robot_at(q) else 0.03 for q in range(1, 7)]) + margin
     want = ((S["p"] - np.array([0.7, 0.1, 0.5])) ** 2).sum(-1) - (0.1 + cl) ** 2
     np.testing.assert_allclose(sphere, want, rtol=1e-9, atol=1e-12)

@@ -201,6 +201,8 @@ BAD = [
     ("obstacle_type", [(("constraints",), {"obstacles": [{"type": "cone"}]})],
      "constraints.obstacles[0].type", "sphere"),
     ("gravity_string", [(("gravity",), "strong")], "gravity", "number"),
+    ("stationary_negative", [(("solver",), {"stationary": -1e-3})], "solver.stationary",
+     ">= 0"),
     ("cable_missing", [(("cable",), DELETE)], "cable", "required"),
 ]
 

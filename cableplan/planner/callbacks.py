@@ -10,8 +10,21 @@ import numpy as np
 
 __all__ = ["Progress", "LagrangianHessian", "STATIONARY_WINDOW", "STATIONARY_REL"]
 
-STATIONARY_WINDOW = 10  # iterations
-STATIONARY_REL = 1e-4  # relative objective change over the window that counts as converged
+#: a solve that stays feasible while its objective moves less than STATIONARY_REL (relative;
+#: ``solver.stationary`` of a problem) over STATIONARY_WINDOW iterations has converged: the
+#: objective-only Hessian converges linearly and creeps (measured on c1 round a sphere: 0.1 %
+#: of objective over 20 iterations), and two front-end paths of one problem differ by more
+#: (0.6 % there).  Measured against 10 iterations at 1e-4 on 13 generated and shipped
+#: problems: the same plans within 1.5e-4 of objective but on one anchored chain, 2.2 % (168
+#: iterations to 23), and 5-19 fewer iterations on eight of them
+STATIONARY_WINDOW = 5  # iterations
+STATIONARY_REL = 1e-3
+#: exact- and limited-memory-Hessian solves converge fast near an optimum, and a plateau there
+#: is slow progress far from one (measured: the paper's class b cable turning 90 deg stopped at
+#: 10x the objective IPOPT reached later): they keep the stricter test, a tenth of the relative
+#: change over 10 iterations
+EXACT_WINDOW = 10
+EXACT_FACTOR = 0.1
 FEASIBLE_TOL = 1e-7  # largest constraint violation (in the rows' units) that counts as feasible
 STALL_MIN = 200  # iterations before a ladder attempt may be called stalled
 STALL_WINDOW = 150  # ... when its best infeasibility over this many did not halve
@@ -39,14 +52,18 @@ class Progress(ca.Callback):
         self.verbose = verbose
         self.it = 0
         self.stop_when_stationary = True
+        self.stationary_rel = STATIONARY_REL
         self.reset()  # deadline, stop flags, history: (objective, infeasibility) per iteration
         self.construct("progress", {})
 
-    def reset(self, deadline=None, stall=False, slow_s=None, diverge=False):
+    def reset(self, deadline=None, stall=False, slow_s=None, diverge=False, linear=True):
         """Before a solve: its deadline, whether to stop it when stalled, when its
         iterations take more than ``slow_s`` s on average or (``diverge``) when it leaves the
-        feasible region far behind (see DIVERGED), a fresh history."""
+        feasible region far behind (see DIVERGED), a fresh history.  ``linear``: an
+        objective-Hessian solve (the stationary test of STATIONARY_WINDOW iterations; else
+        EXACT_WINDOW and EXACT_FACTOR)."""
         self.deadline, self.stopped, self.stationary = deadline, False, False
+        self.linear = linear
         self.stop_when_diverged, self.diverged = diverge, False
         self.stop_when_stalled, self.stalled = stall, False
         self.slow_s, self.slow, self.t_start = slow_s, 0.0, time.perf_counter()
@@ -71,16 +88,19 @@ class Progress(ca.Callback):
         return bool(h) and h[-1][1] > max(DIVERGED, DIVERGED_FACTOR * h[0][1])
 
     def _stationary(self) -> bool:
-        """Feasible and the objective moved less than STATIONARY_REL (relative) over the last
-        STATIONARY_WINDOW iterations: IPOPT's long tails on these problems (measured: c1 over
-        a sphere, within 2e-4 of the final objective at iteration 15 of 89) are stopped."""
+        """Feasible and the objective moved less than ``stationary_rel`` (relative) over the
+        last STATIONARY_WINDOW iterations: IPOPT's long tails on these problems (measured: c1
+        over a sphere, within 2e-4 of the final objective at iteration 15 of 89) are
+        stopped."""
         h = self.history
-        if len(h) <= STATIONARY_WINDOW:
+        w, rel = ((STATIONARY_WINDOW, self.stationary_rel) if self.linear else
+                  (EXACT_WINDOW, EXACT_FACTOR * self.stationary_rel))
+        if len(h) <= w:
             return False
         f1, v1 = h[-1]
-        f0, _ = h[-1 - STATIONARY_WINDOW]
-        feasible = all(v <= FEASIBLE_TOL for _, v in h[-STATIONARY_WINDOW:])
-        return feasible and abs(f0 - f1) <= STATIONARY_REL * max(abs(f1), 1e-3)
+        f0, _ = h[-1 - w]
+        feasible = all(v <= FEASIBLE_TOL for _, v in h[-w:])
+        return feasible and abs(f0 - f1) <= rel * max(abs(f1), 1e-3)
 
     def get_n_in(self):
         return ca.nlpsol_n_out()

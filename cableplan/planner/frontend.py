@@ -19,15 +19,18 @@ so does this one:
   shortcuts it; the corners are then rounded by a moving average and the rounded path is checked
   again (rounding less when it fails).
 
-The search runs in a forked child process with a fixed seed, so its result does not depend on
-what ran before in the same process (OMPL's random generator can be seeded only once per
-process); without ``fork`` it runs in-process.  OMPL is an optional dependency
+The TRIES tries run in forked child processes, as many at once as this process has cores,
+each with a fixed seed, so the result does not depend on what ran before in the same process
+(OMPL's random generator can be seeded only once per process) nor on which try finishes
+first; without ``fork`` they run one after another in-process.  OMPL is an optional dependency
 (``pip install ompl``); without it the front end reports itself unavailable.
 """
 from __future__ import annotations
 
 import logging
 import multiprocessing as mp
+import multiprocessing.connection
+import os
 import time
 
 import numpy as np
@@ -119,81 +122,204 @@ class _Space:
         return np.append(lo + spread, 0.0), np.append(hi - spread, self.D)
 
 
-def _search_inprocess(problem, R0, R1, time_limit, seed, scale, kind="formation",
-                      planner="RRTConnect"):
-    from ompl import base as ob
-    from ompl import geometric as og
-    from ompl import util as ou
-    ou.setLogLevel(ou.LOG_NONE)
-    try:
-        ou.RNG.setSeed(int(seed) + 1)
-    except Exception:  # already seeded in this process: still a valid (random) search
-        pass
-    space_def = _Space(kind, R0, R1)
-    dim = space_def.dim
-    checker = RestChecker(problem, scale)
-    length = float(np.sum(problem.system.rest_lengths))
-    lo, hi = _bounds(problem, R0, R1, pad=0.3 + 0.5 * length)
-    lo, hi = space_def.bounds(lo, hi)
-    hi = np.maximum(hi, lo + 1e-6)
-    space = ob.RealVectorStateSpace(dim)
-    b = ob.RealVectorBounds(dim)
-    for i in range(dim):
-        b.setLow(i, float(lo[i]))
-        b.setHigh(i, float(hi[i]))
-    space.setBounds(b)
-    ssu = og.SimpleSetup(space)
+class _Search:
+    """One search problem set up for OMPL: the space, the validity checker (with its memory
+    of decided states and solved shapes), start and goal; :meth:`attempt` runs one try."""
 
-    def valid(s):
-        return bool(checker.valid(space_def.robots([s[i] for i in range(dim)])))
+    def __init__(self, problem, R0, R1, seed, scale, kind="formation", planner="RRTConnect"):
+        from ompl import base as ob
+        from ompl import geometric as og
+        from ompl import util as ou
+        ou.setLogLevel(ou.LOG_NONE)
+        try:
+            ou.RNG.setSeed(int(seed))
+        except Exception:  # already seeded in this process: still a valid (random) search
+            pass
+        self.space_def = space_def = _Space(kind, R0, R1)
+        self.dim = dim = space_def.dim
+        self.checker = checker = RestChecker(problem, scale)
+        length = float(np.sum(problem.system.rest_lengths))
+        lo, hi = _bounds(problem, R0, R1, pad=0.3 + 0.5 * length)
+        lo, hi = space_def.bounds(lo, hi)
+        hi = np.maximum(hi, lo + 1e-6)
+        self.space = space = ob.RealVectorStateSpace(dim)
+        b = ob.RealVectorBounds(dim)
+        for i in range(dim):
+            b.setLow(i, float(lo[i]))
+            b.setHigh(i, float(hi[i]))
+        space.setBounds(b)
+        self.ssu = ssu = og.SimpleSetup(space)
 
-    ssu.setStateValidityChecker(valid)
-    start, goal = space.allocState(), space.allocState()
-    q0, q1 = space_def.ends()
-    for i in range(dim):
-        start[i] = float(q0[i])
-        goal[i] = float(q1[i])
-    ssu.setStartAndGoalStates(start, goal)
-    si = ssu.getSpaceInformation()
-    si.setStateValidityCheckingResolution(RESOLUTION / max(space.getMaximumExtent(), 1e-9))
-    if planner == "RRTConnect":
-        ssu.setPlanner(og.RRTConnect(si))
-    else:
-        pdef = ssu.getProblemDefinition()
-        pdef.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
-        ssu.setPlanner(getattr(og, planner)(si))
-    t0 = time.perf_counter()
-    out = SearchResult(path=None, status="no path", checks=checker.calls,
-                       planner=f"RRTConnect ({kind} space, {dim}-D)")
-    best = None
-    lengths = []
-    # a path's length (sum over its steps of the largest coordinate change of any robot) is
-    # at least the largest coordinate change from start to goal
-    bound = float(np.abs(np.asarray(R1) - np.asarray(R0)).max())
-    for k in range(TRIES):
-        if k:
+        def valid(s):
+            return bool(checker.valid(space_def.robots([s[i] for i in range(dim)])))
+
+        ssu.setStateValidityChecker(valid)
+        start, goal = space.allocState(), space.allocState()
+        q0, q1 = space_def.ends()
+        for i in range(dim):
+            start[i] = float(q0[i])
+            goal[i] = float(q1[i])
+        ssu.setStartAndGoalStates(start, goal)
+        si = ssu.getSpaceInformation()
+        si.setStateValidityCheckingResolution(RESOLUTION / max(space.getMaximumExtent(), 1e-9))
+        if planner == "RRTConnect":
+            ssu.setPlanner(og.RRTConnect(si))
+        else:
+            pdef = ssu.getProblemDefinition()
+            pdef.setOptimizationObjective(ob.PathLengthOptimizationObjective(si))
+            ssu.setPlanner(getattr(og, planner)(si))
+        self._keep = (start, goal, si, b)
+        self.planner = f"RRTConnect ({kind} space, {dim}-D)"
+        # a path's length (sum over its steps of the largest coordinate change of any robot)
+        # is at least the largest coordinate change from start to goal
+        self.bound = float(np.abs(np.asarray(R1) - np.asarray(R0)).max())
+        self.tries = 0
+
+    def attempt(self, time_limit: float, simplify_s: float):
+        """(length, path) of one RRT-Connect try (``time_limit`` s), simplified by OMPL (for
+        at most ``simplify_s`` s) and pulled taut, or None."""
+        ssu = self.ssu
+        if self.tries:
             ssu.clear()  # another tree from the same (seeded) random stream
-        left = time_limit - (time.perf_counter() - t0)
-        solved = ssu.solve(float(max(left / (TRIES - k), 0.2)))
+        self.tries += 1
+        solved = ssu.solve(float(max(time_limit, 0.2)))
         if not (bool(solved) and ssu.haveExactSolutionPath()):
-            continue
-        ssu.simplifySolution(min(1.0, 0.25 * time_limit))
+            return None
+        ssu.simplifySolution(simplify_s)
         p = ssu.getSolutionPath()
+        dim = self.dim
         qs = [[p.getState(i)[j] for j in range(dim)] for i in range(p.getStateCount())]
         del p
-        path = tighten(checker, np.array([space_def.robots(q) for q in qs]))
-        length = float(np.abs(np.diff(path, axis=0)).max(axis=(1, 2)).sum())
-        lengths.append(length)
-        if best is None or length < best[0]:
-            best = (length, path)
-        if length <= bound * (1.0 + 1e-9):
-            break  # as short as any path can be: another try could only tie
-    if best is not None:
-        out.update(path=best[1], status="found", length_m=best[0], lengths_m=lengths,
-                   shortest_possible_m=bound)
-    out.update(time_s=time.perf_counter() - t0, checks=checker.calls)
-    del start, goal, si, ssu, space, b
+        path = tighten(self.checker, np.array([self.space_def.robots(q) for q in qs]))
+        return float(np.abs(np.diff(path, axis=0)).max(axis=(1, 2)).sum()), path
+
+    def at_bound(self, length: float) -> bool:
+        return length <= self.bound * (1.0 + 1e-9)
+
+
+def _result(search, found: dict, time_s: float, checks: int) -> SearchResult:
+    """The shortest of the tries' paths (ties: the earliest try)."""
+    out = SearchResult(path=None, status="no path", checks=checks, time_s=time_s,
+                       planner=search.planner, tries=len(found))
+    paths = {k: v for k, v in sorted(found.items()) if v is not None}
+    if paths:
+        k = min(paths, key=lambda j: (paths[j][0], j))
+        out.update(path=paths[k][1], status="found", length_m=paths[k][0],
+                   lengths_m=[v[0] for v in paths.values()], shortest_possible_m=search.bound)
     return out
+
+
+def _search_inprocess(problem, R0, R1, time_limit, seed, scale, kind="formation",
+                      planner="RRTConnect"):
+    """The TRIES tries one after another in this process (one random stream)."""
+    t0 = time.perf_counter()
+    sr = _Search(problem, R0, R1, int(seed) + 1, scale, kind, planner)
+    found = {}
+    for k in range(TRIES):
+        left = time_limit - (time.perf_counter() - t0)
+        found[k] = sr.attempt(left / (TRIES - k), _simplify_s(time_limit))
+        if found[k] is not None and sr.at_bound(found[k][0]):
+            break  # as short as any path can be: another try could only tie
+    res = _result(sr, found, time.perf_counter() - t0, sr.checker.calls)
+    del sr
+    return res
+
+
+def _try_seed(seed: int, k: int) -> int:
+    """The random seed of try k (try 0: the in-process search's stream)."""
+    return int(seed) + 1 + 1000 * k
+
+
+def _simplify_s(time_limit: float) -> float:
+    return min(1.0, 0.25 * time_limit)
+
+
+def _child_try(conn, args, k, time_limit, simplify_s):
+    """One try in a forked process; sends (length, path) or None, and the states checked."""
+    try:
+        problem, R0, R1, seed, scale, kind = args
+        sr = _Search(problem, R0, R1, _try_seed(seed, k), scale, kind)
+        conn.send(("ok", sr.attempt(time_limit, simplify_s), sr.checker.calls, sr.planner,
+                   sr.bound))
+    except Exception as exc:  # report, never hang the parent
+        conn.send(("error", str(exc), 0, "RRTConnect", None))
+    finally:
+        conn.close()
+
+
+def workers() -> int:
+    """Processes the front end's tries run in at once (the cores this process may use)."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        n = os.cpu_count() or 1
+    return max(1, min(TRIES, n))
+
+
+def _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind):
+    """The TRIES tries in forked processes, ``workers()`` at a time, each with its own seed.
+
+    The result is the one the tries would give one after another: the shortest path, ties
+    to the earliest try; once a try reaches the bound and every earlier try has finished,
+    the later ones are stopped (they could only tie).  Each try gets the time a sequential
+    search would give it on ``workers()`` cores."""
+    t0 = time.perf_counter()
+    nw = workers()
+    per_try = time_limit / int(np.ceil(TRIES / nw))
+    args = (problem, R0, R1, seed, scale, kind)
+    running, found, info, checks = {}, {}, {}, 0
+    nxt = 0
+
+    def settled() -> bool:
+        for k in range(TRIES):
+            if k not in found:
+                return False
+            if found[k] is not None and found[k][0] <= info["bound"] * (1.0 + 1e-9):
+                return True
+        return True
+
+    info["bound"] = float(np.abs(np.asarray(R1) - np.asarray(R0)).max())
+    planner, error = None, None
+    while True:
+        while len(running) < nw and nxt < TRIES:
+            a, b = ctx.Pipe(duplex=False)
+            proc = ctx.Process(target=_child_try, daemon=True,
+                               args=(b, args, nxt, per_try, _simplify_s(time_limit)))
+            proc.start()
+            b.close()
+            running[a] = (nxt, proc)
+            nxt += 1
+        if not running or settled():
+            break
+        left = time_limit + 30.0 - (time.perf_counter() - t0)
+        ready = mp.connection.wait(list(running), timeout=max(left, 0.0))
+        if not ready:
+            break  # a try hung: the others' results stand
+        for a in ready:
+            k, proc = running.pop(a)
+            try:
+                status, value, n, planner, _ = a.recv()
+            except EOFError:
+                status, value, n = "error", "the search process died", 0
+            proc.join(5.0)
+            checks += n
+            if status == "ok":
+                found[k] = value
+            else:
+                found[k], error = None, value
+    for a, (k, proc) in running.items():  # later tries, not needed (or hung)
+        proc.kill()
+        proc.join(5.0)
+    sr = _Stub(planner or f"RRTConnect ({kind} space)", info["bound"])
+    res = _result(sr, found, time.perf_counter() - t0, checks)
+    if res["path"] is None and error is not None:
+        res["status"] = f"error: {error}"
+    return res
+
+
+class _Stub:
+    def __init__(self, planner, bound):
+        self.planner, self.bound = planner, bound
 
 
 def _motion_valid(checker, A, B, step=RESOLUTION) -> bool:
@@ -231,16 +357,6 @@ def tighten(checker, path: np.ndarray, vertices: int = 16, rounds: int = 12) -> 
     return P
 
 
-def _child(conn, args):
-    try:
-        conn.send(_search_inprocess(*args))
-    except Exception as exc:  # report, never hang the parent
-        conn.send(SearchResult(path=None, status=f"error: {exc}", time_s=0.0, checks=0,
-                               planner="RRTConnect"))
-    finally:
-        conn.close()
-
-
 def search(problem, R0, R1, time_limit: float = 5.0, seed: int = 0,
            scale: float = 1.0, kind: str = "formation") -> SearchResult:
     """A collision-free path of robot configurations from R0 to R1 ((nR, 3) each).
@@ -252,29 +368,12 @@ def search(problem, R0, R1, time_limit: float = 5.0, seed: int = 0,
     if not available():
         return SearchResult(path=None, status="unavailable (pip install ompl)", time_s=0.0,
                             checks=0, planner=None)
-    args = (problem, np.asarray(R0, float), np.asarray(R1, float), time_limit, seed, scale,
-            kind)
+    R0, R1 = np.asarray(R0, float), np.asarray(R1, float)
     try:
         ctx = mp.get_context("fork")
     except ValueError:
-        return _search_inprocess(*args)
-    a, b = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_child, args=(b, args), daemon=True)
-    proc.start()
-    b.close()
-    res = None
-    if a.poll(time_limit + 30.0):
-        try:
-            res = a.recv()
-        except EOFError:
-            res = None
-    proc.join(5.0)
-    if proc.is_alive():
-        proc.kill()
-    if res is None:
-        res = SearchResult(path=None, status="error: the search process died", time_s=0.0,
-                           checks=0, planner="RRTConnect")
-    return res
+        return _search_inprocess(problem, R0, R1, time_limit, seed, scale, kind)
+    return _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind)
 
 
 def resample(path: np.ndarray, step: float) -> np.ndarray:

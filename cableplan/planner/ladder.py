@@ -203,9 +203,9 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
     # change: s8 59 -> 33 iterations, s31 4.8 -> 1.6 s, s73 2.6 -> 0.4 s); its iterates may
     # leave the equilibrium manifold (an anchored chain, c3_thin_cylinder's detour): the
     # attempt then stops as diverged and the exact Hessian takes over from the same guess
-    L.attempt(f"{strategy}, {hess_user} Hessian", planner, x0, hess_user,
-              max_iter=min(FIRST_CAP, prob.solver["max_iter"])
-              if hess_user == "objective" else None)
+    # (every objective-Hessian attempt capped at FIRST_CAP, and never above max_iter)
+    cap = min(FIRST_CAP, prob.solver["max_iter"]) if hess_user == "objective" else None
+    L.attempt(f"{strategy}, {hess_user} Hessian", planner, x0, hess_user, max_iter=cap)
 
     # 2. the exact Hessian from the same guess
     if hess_user == "objective":
@@ -220,8 +220,7 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
                 C, _, how = guide.guess(det, planner.basis, planner.K, T, planner.N)
                 L.note_guess(_motion_strategy(det), planner, C)
                 L.attempt(f"{_motion_strategy(det)} ({how}), {hess_user} Hessian", planner,
-                          planner._pack(C, T), hess_user,
-                          max_iter=FIRST_CAP if hess_user == "objective" else None)
+                          planner._pack(C, T), hess_user, max_iter=cap)
                 if hess_user == "objective":
                     L.attempt(f"{_motion_strategy(det)} ({how}), exact Hessian", planner,
                               planner._pack(C, T), "exact")
@@ -229,8 +228,7 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
             C, _, _ = guide.guess(guide.straight, planner.basis, planner.K, T, planner.N)
             L.note_guess("quasi-static, straight through", planner, C)
             L.attempt(f"quasi-static, straight through, {hess_user} Hessian", planner,
-                      planner._pack(C, T), hess_user,
-                      max_iter=FIRST_CAP if hess_user == "objective" else None)
+                      planner._pack(C, T), hess_user, max_iter=cap)
         if L.solved is None and L.remaining() > 0 and prob.obstacles:
             _homotopy(L, planner, x0, hess_user)
         if L.solved is None and L.remaining() > 0:

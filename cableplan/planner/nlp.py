@@ -313,6 +313,9 @@ class Planner:
         if self._cb is None:
             self._cb = Progress(self.nx, self.ng, self.nlp["p"].numel(), self.lbg, self.ubg,
                                 verbose=self.progress)
+            rel = self.problem.solver["stationary"]
+            self._cb.stationary_rel = rel
+            self._cb.stop_when_stationary = rel > 0  # 0: IPOPT's own tolerance only
         return self._cb
 
     def solver(self, hessian: str = "objective", warm: bool = False,
@@ -593,7 +596,8 @@ class Planner:
         if lam is not None:
             args.update(lam_x0=lam[0], lam_g0=lam[1])
         cb = self._callback()
-        cb.reset(deadline, stall=stall, slow_s=slow_s, diverge=diverge)
+        cb.reset(deadline, stall=stall, slow_s=slow_s, diverge=diverge,
+                 linear=hessian == "objective")
         t0 = time.perf_counter()
         sol = solver(**args)
         stats = solver.stats()

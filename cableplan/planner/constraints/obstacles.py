@@ -78,7 +78,11 @@ def _smooth_outside(kind, q, p, clearance):
 
 class ObstacleConstraint(Constraint):
     family, unit = "collision", "m"
-    margin = 5e-3  # m kept free between collocation instants
+    # m kept free at the collocation instants and segment samples for the dips between them
+    # (measured: with 5 mm, 3 of 12 generated and shipped obstacle problems exceeded a
+    # clearance between instants by microns and were re-solved on a finer grid, 14-34
+    # iterations more; with 8 mm none)
+    margin = 8e-3
 
     @property
     def active(self):
