@@ -135,7 +135,15 @@ def solve_free_duration(planner, start, goal, hover, refine):
     T, _ = planner._timing(start, goal, None)
     T = float(np.clip(T, lo, hi))
     while True:
-        plan = solve_cold(planner, start, goal, hover, T, refine=1)
+        # the first feasible plan is the free NLP's start and decides its local optimum: its
+        # solves stop on the stricter stationary test (measured on c1_min_time: the looser one
+        # of the objective-Hessian solves stopped the plan at 2.08 s after 5 iterations, and
+        # the free NLP then found 1.632 s instead of 1.605 s)
+        planner.strict_stationary = True
+        try:
+            plan = solve_cold(planner, start, goal, hover, T, refine=1)
+        finally:
+            planner.strict_stationary = False
         attempts += [dict(a, strategy=f"{a['strategy']} at {T:.4g} s")
                      for a in plan.info["attempts"]]
         trials.append({"duration_s": T, "feasible": bool(plan.success)})

@@ -119,6 +119,9 @@ class Planner:
             self.tau = (np.arange(self.N) + 0.5) / self.N
         self._last = None
         self._scale = None
+        # every solve on the exact Hessian's stationary test (see callbacks.Progress): the
+        # free-duration search's first plan, whose point decides its local optimum
+        self.strict_stationary = False
         self._cb = None
         self._solvers = {}
         self._build()
@@ -597,7 +600,7 @@ class Planner:
             args.update(lam_x0=lam[0], lam_g0=lam[1])
         cb = self._callback()
         cb.reset(deadline, stall=stall, slow_s=slow_s, diverge=diverge,
-                 linear=hessian == "objective")
+                 linear=hessian == "objective" and not self.strict_stationary)
         t0 = time.perf_counter()
         sol = solver(**args)
         stats = solver.stats()
