@@ -211,7 +211,7 @@ def test_no_attempt_exceeds_max_iter():
     attempts (straight through, after the detour) included."""
     from tests.test_frontend import C1_BLOCKED
     d = copy.deepcopy(C1_BLOCKED)
-    d["solver"] = {"compile": False, "max_iter": 3, "time_limit": 20}
+    d["solver"] = {"compile": False, "max_iter": 3, "time_limit": 8}
     plan = Planner(parse_problem(d)).solve()
     att = plan.info["attempts"]
     assert any("straight through" in a["strategy"] for a in att), att
