@@ -92,6 +92,7 @@ def _summary(rows):
                 wall_median_s=rob._pct(wall, 50), wall_p90_s=rob._pct(wall, 90),
                 wall_max_s=max((w for w in wall if w is not None), default=None),
                 over_60_s=sum(w is not None and w > 60 for w in wall),
+                gcc_in_timed_run=sum(bool(r.get("gcc_in_timed_run")) for r in rows),
                 iterations_median=rob._pct([r["iterations"] for r in ok], 50),
                 iterations_p90=rob._pct([r["iterations"] for r in ok], 90))
 
@@ -100,7 +101,9 @@ def markdown(meta, rows, groups) -> str:
     L = ["# Benchmark suite: generated feasible problems and the shipped ones", "",
          f"{meta['date']}, {meta['machine']}, planner of commit `{meta['commit']}`; "
          f"solver.time_limit {meta['limit']:g} s, solver.compile {meta['compile']}, one "
-         "problem at a time, each in a fresh process.", "",
+         "problem at a time, each in a fresh process"
+         + (" (the timed run is each problem's second: a first, untimed run compiled and "
+            "cached its derivative libraries)" if meta["compile"] else "") + ".", "",
          "*solved*: verdict `solved` and a clean dense check (10x the collocation grid); "
          "*optimal*: IPOPT converged (the rest are feasible plans returned at the time limit, "
          "`optimal: false`).  *wall*: building the NLP and the guide plus the solve.  Every "
@@ -117,6 +120,10 @@ def markdown(meta, rows, groups) -> str:
                  f"{s['optimal']} | {s['wrong_infeasible']} | {rob._fmt(s['wall_median_s'])} | "
                  f"{rob._fmt(s['wall_p90_s'])} | {rob._fmt(s['wall_max_s'])} | {s['over_60_s']} | "
                  f"{rob._fmt(s['iterations_median'], 0)} | {rob._fmt(s['iterations_p90'], 0)} |")
+    if meta["compile"]:
+        n = sum(bool(r.get("gcc_in_timed_run")) for r in rows)
+        L += ["", f"Timed runs that still had to compile a library (gcc in their wall time, "
+              f"marked in the notes): {n} of {len(rows)}."]
     fails = [r for r in rows if not r["ok"]]
     L += ["", f"## Failures ({len(fails)})", ""]
     L += [f"- **{r['name']}** ({r.get('desc', '')}): {r['verdict']}: {r['reason']}"
