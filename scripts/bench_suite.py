@@ -18,10 +18,11 @@ With ``--compile`` the constraint derivatives are compiled to C (``solver.compil
 each problem is solved twice: first untimed, which compiles and caches every library its solve
 needs (one per topology and spline layout; gcc takes 5-60 s each), then timed, with the cache
 warm (the targets are for cached compiled derivatives, a user's second run of a problem).  A
-timed run that still had to compile (its first run took another path through the recovery
-ladder, or its first run stopped at the time limit before the ladder got there) is flagged
-``gcc in the timed run``.  ``--warm-only`` runs the first pass alone, ``--no-warm`` the second
-alone (on a cache a ``--warm-only`` run filled).
+timed run whose library is still not cached (its first run took another path through the
+recovery ladder, or gcc took longer than the first run) runs with ``compile: auto``,
+interpreted, and is flagged ``interpreted (library not cached)``; the background compiler it
+starts is stopped.  ``--warm-only`` runs the first pass alone, ``--no-warm`` the second alone
+(on a cache a ``--warm-only`` run filled).
 
 Writes OUT.md and OUT.json (default results/suite_benchmark).
 
@@ -49,11 +50,30 @@ _spec.loader.exec_module(rob)
 VARIANTS = ("a7_sideways", "c1_sphere_low", "c3_thin_cylinder")
 
 
-def _cached() -> set:
-    """The compiled libraries in the cache (to tell whether a timed run compiled)."""
+def _stop_background_builds():
+    """Kill the background compilers a timed run left (`compile: auto` on a library not
+    cached: a detached gcc, see cableplan.compiled) and remove their locks and files."""
+    import os
+    import shutil
+    import signal
     from cableplan.compiled import cache_dir
     d = cache_dir()
-    return set(d.glob("*.so")) if d.is_dir() else set()
+    mark = str(d / ".build-")
+    for proc in Path("/proc").glob("[0-9]*"):
+        try:
+            cmd = (proc / "cmdline").read_bytes().decode(errors="replace")
+        except OSError:
+            continue
+        if mark in cmd:
+            try:
+                os.killpg(int(proc.name), signal.SIGKILL)
+            except (OSError, ValueError):
+                pass
+    if d.is_dir():
+        for b in d.glob(".build-*"):
+            shutil.rmtree(b, ignore_errors=True)
+        for lock in d.glob("*.building"):
+            lock.unlink(missing_ok=True)
 
 
 def _ok(res) -> bool:
@@ -122,7 +142,7 @@ def markdown(meta, rows, groups) -> str:
                  f"{rob._fmt(s['iterations_median'], 0)} | {rob._fmt(s['iterations_p90'], 0)} |")
     if meta["compile"]:
         n = sum(bool(r.get("gcc_in_timed_run")) for r in rows)
-        L += ["", f"Timed runs that still had to compile a library (gcc in their wall time, "
+        L += ["", f"Timed runs whose derivative library was not cached (run interpreted, "
               f"marked in the notes): {n} of {len(rows)}."]
     fails = [r for r in rows if not r["ok"]]
     L += ["", f"## Failures ({len(fails)})", ""]
@@ -198,15 +218,21 @@ def main(argv=None) -> int:
                     print(f"[{i + 1}/{len(jobs)}] {name}: cache warmed in "
                           f"{warm['wall_s']:.1f} s", flush=True)
                     continue
-            before = _cached()
+            if a.compile:
+                # the timed run as a user's second run: `auto` uses the cached library; one
+                # the first run could not build (gcc over its time) is interpreted
+                s["compile"] = "auto"
             res = rob.solve_in_subprocess(data, a.limit + 30.0, Path(tmp), f"p{i}")
             rows.append(_row(name, res, meta))
             r = rows[-1]
             if a.compile:
+                _stop_background_builds()  # never let a started gcc run into the next problem
                 r["warm_s"] = warm["wall_s"]
-                r["gcc_in_timed_run"] = bool(_cached() - before)
+                r["compiled"] = res.get("compiled_derivatives")
+                r["gcc_in_timed_run"] = r["compiled"] is False
                 if r["gcc_in_timed_run"]:
-                    r["reason"] = ("gcc in the timed run; " + r["reason"]).rstrip("; ")
+                    r["reason"] = ("interpreted (library not cached); " + r["reason"]).rstrip(
+                        "; ")
             print(f"[{i + 1}/{len(jobs)}] {name}: {r['verdict']} ok={r['ok']} "
                   f"{rob._fmt(r['wall_s'], 1)} s {r['reason'][:80]}", flush=True)
     if a.warm_only:
