@@ -197,15 +197,16 @@ class _Search:
         return length <= self.bound * (1.0 + 1e-9)
 
 
-def _result(search, found: dict, time_s: float, checks: int) -> SearchResult:
+def _result(planner: str, bound: float, found: dict, time_s: float,
+            checks: int) -> SearchResult:
     """The shortest of the tries' paths (ties: the earliest try)."""
     out = SearchResult(path=None, status="no path", checks=checks, time_s=time_s,
-                       planner=search.planner, tries=len(found))
+                       planner=planner, tries=len(found))
     paths = {k: v for k, v in sorted(found.items()) if v is not None}
     if paths:
         k = min(paths, key=lambda j: (paths[j][0], j))
         out.update(path=paths[k][1], status="found", length_m=paths[k][0],
-                   lengths_m=[v[0] for v in paths.values()], shortest_possible_m=search.bound)
+                   lengths_m=[v[0] for v in paths.values()], shortest_possible_m=bound)
     return out
 
 
@@ -220,7 +221,7 @@ def _search_inprocess(problem, R0, R1, time_limit, seed, scale, kind="formation"
         found[k] = sr.attempt(left / (TRIES - k), _simplify_s(time_limit))
         if found[k] is not None and sr.at_bound(found[k][0]):
             break  # as short as any path can be: another try could only tie
-    res = _result(sr, found, time.perf_counter() - t0, sr.checker.calls)
+    res = _result(sr.planner, sr.bound, found, time.perf_counter() - t0, sr.checker.calls)
     del sr
     return res
 
@@ -310,16 +311,11 @@ def _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind):
     for a, (k, proc) in running.items():  # later tries, not needed (or hung)
         proc.kill()
         proc.join(5.0)
-    sr = _Stub(planner or f"RRTConnect ({kind} space)", info["bound"])
-    res = _result(sr, found, time.perf_counter() - t0, checks)
+    res = _result(planner or f"RRTConnect ({kind} space)", info["bound"], found,
+                  time.perf_counter() - t0, checks)
     if res["path"] is None and error is not None:
         res["status"] = f"error: {error}"
     return res
-
-
-class _Stub:
-    def __init__(self, planner, bound):
-        self.planner, self.bound = planner, bound
 
 
 def _motion_valid(checker, A, B, step=RESOLUTION) -> bool:
