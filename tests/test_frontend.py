@@ -190,3 +190,17 @@ def test_without_fork_the_tries_run_in_process(blocked, monkeypatch):
     res = frontend.search(prob, R0, R1, time_limit=10.0, seed=0)
     assert res["status"] == "found" and res["length_m"] >= res["shortest_possible_m"]
     np.testing.assert_allclose(res["path"][[0, -1]], [R0, R1])
+
+
+def test_in_a_daemon_process_the_tries_run_in_process(blocked, monkeypatch):
+    """A pool's (daemonic) worker may not start processes: the tries run in-process."""
+    prob, R0, R1, _ = blocked
+
+    class Daemon:
+        daemon = True
+
+    monkeypatch.setattr(frontend.mp, "current_process", lambda: Daemon())
+    monkeypatch.setattr(frontend, "_search_parallel",
+                        lambda *a, **k: pytest.fail("forked from a daemon"))
+    res = frontend.search(prob, R0, R1, time_limit=10.0, seed=0)
+    assert res["status"] == "found"

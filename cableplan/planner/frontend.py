@@ -369,6 +369,8 @@ def search(problem, R0, R1, time_limit: float = 5.0, seed: int = 0,
         ctx = mp.get_context("fork")
     except ValueError:
         return _search_inprocess(problem, R0, R1, time_limit, seed, scale, kind)
+    if mp.current_process().daemon:  # a pool's worker may not start processes
+        return _search_inprocess(problem, R0, R1, time_limit, seed, scale, kind)
     return _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind)
 
 
