@@ -170,9 +170,7 @@ class _Search:
             ssu.setPlanner(getattr(og, planner)(si))
         self._keep = (start, goal, si, b)
         self.planner = f"RRTConnect ({kind} space, {dim}-D)"
-        # a path's length (sum over its steps of the largest coordinate change of any robot)
-        # is at least the largest coordinate change from start to goal
-        self.bound = float(np.abs(np.asarray(R1) - np.asarray(R0)).max())
+        self.bound = _bound(R0, R1)
         self.tries = 0
 
     def attempt(self, time_limit: float, simplify_s: float):
@@ -193,8 +191,17 @@ class _Search:
         path = tighten(self.checker, np.array([self.space_def.robots(q) for q in qs]))
         return float(np.abs(np.diff(path, axis=0)).max(axis=(1, 2)).sum()), path
 
-    def at_bound(self, length: float) -> bool:
-        return length <= self.bound * (1.0 + 1e-9)
+
+
+def _bound(R0, R1) -> float:
+    """A path's length (the sum over its steps of the largest coordinate change of any robot)
+    is at least the largest coordinate change from start to goal."""
+    return float(np.abs(np.asarray(R1) - np.asarray(R0)).max())
+
+
+def _at_bound(found, bound: float) -> bool:
+    """A try's result (length, path) is as short as any path can be."""
+    return found is not None and found[0] <= bound * (1.0 + 1e-9)
 
 
 def _result(planner: str, bound: float, found: dict, time_s: float,
@@ -219,7 +226,7 @@ def _search_inprocess(problem, R0, R1, time_limit, seed, scale, kind="formation"
     for k in range(TRIES):
         left = time_limit - (time.perf_counter() - t0)
         found[k] = sr.attempt(left / (TRIES - k), _simplify_s(time_limit))
-        if found[k] is not None and sr.at_bound(found[k][0]):
+        if _at_bound(found[k], sr.bound):
             break  # as short as any path can be: another try could only tie
     res = _result(sr.planner, sr.bound, found, time.perf_counter() - t0, sr.checker.calls)
     del sr
@@ -240,10 +247,9 @@ def _child_try(conn, args, k, time_limit, simplify_s):
     try:
         problem, R0, R1, seed, scale, kind = args
         sr = _Search(problem, R0, R1, _try_seed(seed, k), scale, kind)
-        conn.send(("ok", sr.attempt(time_limit, simplify_s), sr.checker.calls, sr.planner,
-                   sr.bound))
+        conn.send(("ok", sr.attempt(time_limit, simplify_s), sr.checker.calls, sr.planner))
     except Exception as exc:  # report, never hang the parent
-        conn.send(("error", str(exc), 0, "RRTConnect", None))
+        conn.send(("error", str(exc), 0, "RRTConnect"))
     finally:
         conn.close()
 
@@ -268,18 +274,18 @@ def _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind):
     nw = workers()
     per_try = time_limit / int(np.ceil(TRIES / nw))
     args = (problem, R0, R1, seed, scale, kind)
-    running, found, info, checks = {}, {}, {}, 0
+    bound = _bound(R0, R1)
+    running, found, checks = {}, {}, 0
     nxt = 0
 
     def settled() -> bool:
         for k in range(TRIES):
             if k not in found:
                 return False
-            if found[k] is not None and found[k][0] <= info["bound"] * (1.0 + 1e-9):
+            if _at_bound(found[k], bound):
                 return True
         return True
 
-    info["bound"] = float(np.abs(np.asarray(R1) - np.asarray(R0)).max())
     planner, error = None, None
     while True:
         while len(running) < nw and nxt < TRIES:
@@ -299,7 +305,7 @@ def _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind):
         for a in ready:
             k, proc = running.pop(a)
             try:
-                status, value, n, planner, _ = a.recv()
+                status, value, n, planner = a.recv()
             except EOFError:
                 status, value, n = "error", "the search process died", 0
             proc.join(5.0)
@@ -311,7 +317,7 @@ def _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind):
     for a, (k, proc) in running.items():  # later tries, not needed (or hung)
         proc.kill()
         proc.join(5.0)
-    res = _result(planner or f"RRTConnect ({kind} space)", info["bound"], found,
+    res = _result(planner or f"RRTConnect ({kind} space)", bound, found,
                   time.perf_counter() - t0, checks)
     if res["path"] is None and error is not None:
         res["status"] = f"error: {error}"
@@ -368,8 +374,8 @@ def search(problem, R0, R1, time_limit: float = 5.0, seed: int = 0,
     try:
         ctx = mp.get_context("fork")
     except ValueError:
-        return _search_inprocess(problem, R0, R1, time_limit, seed, scale, kind)
-    if mp.current_process().daemon:  # a pool's worker may not start processes
+        ctx = None
+    if ctx is None or mp.current_process().daemon:  # (a pool's worker may not fork)
         return _search_inprocess(problem, R0, R1, time_limit, seed, scale, kind)
     return _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind)
 
