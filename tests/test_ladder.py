@@ -87,37 +87,6 @@ def test_a_feasible_guess_is_returned_when_no_solver_converges():
     assert S["robots"]["r4"]["tilt"].max() <= np.radians(45)
 
 
-def test_the_feasible_plan_returned_is_the_lowest_objective_candidate():
-    """No attempt converged: of the feasible candidates (attempts' last points, guesses) the
-    one with the lowest objective is returned, a guess too; infeasible ones never."""
-    from types import SimpleNamespace
-
-    from cableplan.planner.ladder import _Ladder
-
-    def cand(score, objective, method):
-        return (score, SimpleNamespace(info={"objective": objective, "method": method,
-                                             "check": {}}), method)
-
-    L = object.__new__(_Ladder)
-    L.attempts, L.solved, L.t0 = [], None, 0.0
-    L.candidates = [cand(0.0, 129.4, "ipopt"), cand(0.0, 1.0, "guess"),
-                    cand(0.3, 0.1, "ipopt"), cand(0.0, None, "ipopt")]
-    plan = L.result()
-    assert plan.info["method"] == "guess" and plan.info["objective"] == 1.0
-    assert plan.info["verdict"] == "solved" and plan.info["optimal"] is False
-    L.candidates.append(cand(0.0, 0.8, "ipopt"))
-    assert L.result().info["objective"] == 0.8
-
-
-def test_the_guess_candidate_carries_the_nlp_objective():
-    prob = parse_problem(_problem(**{"solver.time_limit": 0.05}))
-    plan = Planner(prob).solve()
-    # the first guess sets the snap normalization: its snap term is 1 (no other term here
-    # but the snap's own weight, and the guess or a point below it is returned)
-    assert plan.info["optimal"] is False
-    assert np.isfinite(plan.info["objective"]) and plan.info["objective"] <= 1.0 + 1e-9
-
-
 def _progress_with(history):
     from cableplan.planner.callbacks import Progress
     cb = Progress(1, 1, 0, np.zeros(1), np.zeros(1), verbose=False)
@@ -247,60 +216,3 @@ def test_no_attempt_exceeds_max_iter():
     att = plan.info["attempts"]
     assert any("straight through" in a["strategy"] for a in att), att
     assert all(a["iterations"] <= 3 for a in att), att
-
-
-#: generated problem ``cableplan generate --family suite --seed 37``: an anchored chain of 6
-#: points (derivative order 10), two robots, 0.59 m sideways in 7.7 s; its quasi-static guess
-#: is feasible, with an anchor segment at 0.012 N
-S37 = {
-    "name": "generated_suite_s37",
-    "cable": {"points": 6, "mass": 0.00139,
-              "rest_length": [0.2113, 0.1953, 0.2183, 0.1901, 0.204],
-              "stiffness": [13.227, 10.912, 13.641, 10.371, 14.735], "damping": 0.0031,
-              "anchor": {"position": [0.1183, 0.1427, 0.4517], "rest_length": 0.2344,
-                         "stiffness": 8.184}},
-    "robots": [{"name": "cf1", "point": 4, "mass": 0.0277,
-                "inertia": [1.436e-05, 1.436e-05, 2.535e-05], "thrust_max": 0.571,
-                "thrust_min": 0.03, "tilt_max_deg": 33.5, "body_rate_max": 9.2},
-               {"name": "cf2", "point": 6, "mass": 0.0282,
-                "inertia": [1.462e-05, 1.462e-05, 2.581e-05], "thrust_max": 0.566,
-                "thrust_min": 0.03, "tilt_max_deg": 39.3}],
-    "task": {"duration": 7.7,
-             "start": {"robots": {"cf1": [0.0433, 0.6116, 0.8466],
-                                  "cf2": [0.009, 0.8267, 0.9259]}},
-             "goal": {"robots": {"cf1": [-0.4421, 0.466, 0.7908],
-                                 "cf2": [-0.5689, 0.7343, 0.9259]}},
-             "yaw": {"cf1": 0.0, "cf2": 2.542}},
-    "constraints": {"tension_min": 0.001, "floor": 0.0,
-                    "clearance": {"robot": 0.072, "cable": 0.019},
-                    "robot_separation_min": 0.166},
-    "solver": {"segments": 20}}
-
-
-@pytest.mark.slow
-def test_a_cold_exact_solve_from_a_feasible_guess_stays_feasible(monkeypatch):
-    """IPOPT's cold start (EXACT_COLD_START: a small barrier, multipliers that match it): from
-    the anchored chain's feasible quasi-static guess, the exact-Hessian iterates stay
-    feasible while the objective falls (IPOPT's defaults: violation 0 -> 513 at the first
-    iteration, never recovered)."""
-    class Stop(Exception):
-        pass
-
-    runs = []
-    real = Planner.run
-
-    def run(self, *a, **k):
-        plan = real(self, *a, **k)
-        runs.append(list(self._callback().history))
-        raise Stop
-
-    monkeypatch.setattr(Planner, "run", run)
-    d = copy.deepcopy(S37)
-    d["solver"].update(hessian="exact", max_iter=12, compile=False)
-    with pytest.raises(Stop):
-        Planner(parse_problem(d)).solve()
-    (h,) = runs
-    assert h[0][1] == 0.0 and len(h) == 13  # a feasible guess, 12 iterations
-    assert max(v for _, v in h) < 1e-3, h
-    assert h[-1][0] < h[0][0]
-

@@ -94,12 +94,9 @@ class _Ladder:
         return plan
 
     def note_guess(self, strategy, planner, C):
-        """The guess itself as a candidate plan (its dense check and objective, no solve)."""
-        objective = planner.objective_at(planner._pack(C, self.T), self.start, self.goal,
-                                         self.hover, self.T)
+        """The guess itself as a candidate plan (its dense check, no solve)."""
         plan = Plan(self.problem, planner.basis, C, self.T,
                     info={"samples": planner.N, "status": "initial guess", "iterations": 0,
-                          "objective": objective,
                           "solve_time_s": 0.0, "ipopt_success": False, "method": "guess",
                           "segments": planner.segments, "degree": planner.degree,
                           "compiled_derivatives": planner.derivs.compiled})
@@ -148,10 +145,9 @@ class _Ladder:
         else:
             feasible = [c for c in self.candidates if c[0] <= 0.0]
             if feasible:
-                # the lowest objective (the guesses' too: an attempt stopped at the time
-                # limit may have wandered far above its guess, generated s37: 129 against
-                # the guess's 1)
-                _, plan, strategy = min(feasible, key=lambda c: _objective(c[1]))
+                # prefer an optimizer's point over the bare guess, then the lower snap
+                _, plan, strategy = min(feasible, key=lambda c: (
+                    c[1].info.get("method") == "guess", c[1].info.get("snap", np.inf)))
                 plan.info.update(
                     verdict="solved", optimal=False, success=True,
                     status=f"solved (feasible, not optimal: from {strategy}; no attempt "
@@ -167,11 +163,6 @@ class _Ladder:
         plan.info["iterations"] = total_it
         plan.info["solve_time_s"] = total_t
         return plan
-
-
-def _objective(plan) -> float:
-    v = plan.info.get("objective")
-    return float(v) if v is not None and np.isfinite(v) else np.inf
 
 
 def _motion_strategy(motion) -> str:

@@ -37,22 +37,6 @@ log = logging.getLogger("cableplan")
 log.addHandler(logging.NullHandler())
 
 PATH_WEIGHT = 1.0e4  # weight of mean squared path error (m^-2), relative to a unit snap term
-#: IPOPT's start of a cold exact-Hessian solve: a small barrier, and bound multipliers that
-#: match it (mu / slack) instead of 1.  Its guess is the quasi-static motion, feasible or
-#: nearly so, with rows at all distances from their bounds (tensions of 0.01 N, thrust
-#: margins of 0.3 N, squared body rates of 80): with IPOPT's defaults (multipliers 1, the
-#: barrier set from their complementarity, mu ~ 1) the first steps centre the slacks and
-#: leave the thin feasible set of an anchored chain (generated s37: violation 0 -> 513 at
-#: iteration 1, never recovered); with these, 16 iterations stay feasible and lower the
-#: objective.  Measured on 13 shipped and generated problems (nothing changes where the first,
-#: objective-Hessian attempt solves): s20 431 -> 60 iterations
-#: (52.7 -> 19.6 s), the plans returned at the time limit of s21, s27, s37 and
-#: c3_thin_cylinder lower in objective (0.83-0.99 instead of 1-129 on s21/s37, 0.25 instead
-#: of 0.95 on c3_thin_cylinder), the rest the same.  The same start for the objective-Hessian
-#: attempts too was mixed (s20 52.7 -> 4.8 s, s30 49.7 -> 4.9 s, but s47 solved in 38.8 s ->
-#: not optimal at 62 s and s50 2.6 -> 11.4 s, their first attempts then diverging), so those
-#: keep IPOPT's defaults.
-EXACT_COLD_START = {"mu_init": 1e-4, "bound_mult_init_method": "mu-based"}
 
 
 def resolve_segments(problem) -> tuple[int, int]:
@@ -320,7 +304,6 @@ class Planner:
                                  ["x", "p"], ["g", "jac_g_x"])
         self._solvers = {}
         self._sqp = None
-        self._objective_fun = None
 
     def _refresh_derivatives(self):
         """Switch to the compiled library once its background compile has finished."""
@@ -360,8 +343,6 @@ class Planner:
             # iterations; mu_init 1e-6 + monotone, 24-26 (interior-point warm starts are weak)
             ipopt.update({"warm_start_init_point": "yes", "mu_init": 1e-4,
                           "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6})
-        elif exact:
-            ipopt.update(EXACT_COLD_START)
         opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False}
         if prob.solver["expand"]:
             opts["expand"] = True  # SX throughout, CasADi's own derivatives
@@ -586,13 +567,6 @@ class Planner:
         th = self.theta if theta is None else theta
         return np.concatenate([P, [self._scale], hover, ref, self._formation_ref(start, goal),
                                th])
-
-    def objective_at(self, x, start, goal, hover, T) -> float:
-        """The NLP's objective at ``x`` (the problem's own obstacles and numbers)."""
-        if self._objective_fun is None:
-            self._objective_fun = ca.Function("objective", [self.nlp["x"], self.nlp["p"]],
-                                              [self.nlp["f"]])
-        return float(self._objective_fun(x, self.parameters(start, goal, hover, T)))
 
     def _formation_ref(self, start, goal) -> np.ndarray:
         """The reference formation at the instants (see :func:`.objective.formation_ref`)."""
