@@ -1,0 +1,66 @@
+"""The NLP's smooth obstacle rows: exact where the plain soft maximum is representable, finite
+(value and Jacobian) everywhere else, and conservative against the exact signed distance."""
+import casadi as ca
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from cableplan.planner.constraints.obstacles import BETA, _smooth_outside, signed_distance
+from cableplan.problem import Obstacle
+
+BOX = (-0.4, -0.3, 0.2, 0.5, 0.3, 1.1)  # lo, hi
+CYL = (0.2, -0.1, 0.25, 0.0, 1.5)  # centre xy, radius, z range
+CLEAR = 0.05
+
+
+def _row(kind, q):
+    p = ca.SX.sym("p", 3)
+    e = _smooth_outside(kind, ca.DM(q), p, CLEAR)
+    return ca.Function("row", [p], [e, ca.jacobian(e, p)])
+
+
+def _plain(kind, q, x):
+    """The unshifted soft maximum (overflows far from the obstacle)."""
+    if kind == "box":
+        t = [q[i] - CLEAR - x[i] for i in range(3)] + [x[i] - q[3 + i] - CLEAR for i in range(3)]
+    else:
+        d = np.hypot(x[0] - q[0], x[1] - q[1])
+        t = [d - q[2] - CLEAR, q[3] - CLEAR - x[2], x[2] - q[4] - CLEAR]
+    t = np.array(t)
+    with np.errstate(over="ignore"):
+        return np.log(np.exp(BETA * t).sum()) / BETA - np.log(len(t)) / BETA
+
+
+def _obstacle(kind, q):
+    if kind == "box":
+        return Obstacle(type="box", lo=tuple(q[:3]), hi=tuple(q[3:]))
+    return Obstacle(type="cylinder", center=tuple(q[:2]), radius=q[2], z=(q[3], q[4]))
+
+
+coord = st.floats(-6.0, 6.0, allow_nan=False)
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.sampled_from(["box", "cylinder"]), coord, coord, coord)
+def test_smooth_obstacle_row_is_finite_exact_and_conservative(kind, x, y, z):
+    q = BOX if kind == "box" else CYL
+    f = _row(kind, q)
+    v, J = (np.asarray(a, float).ravel() for a in f([x, y, z]))
+    assert np.isfinite(v).all() and np.isfinite(J).all()
+    plain = _plain(kind, q, [x, y, z])
+    if np.isfinite(plain):
+        assert abs(v[0] - plain) < 1e-9 * max(1.0, abs(plain))
+    # the soft maximum's gradient is a convex combination of the half-spaces' unit normals
+    assert np.linalg.norm(J) <= 1.0 + 1e-9
+    if v[0] >= 0:  # the row admits the point: it is out of the grown obstacle
+        d = signed_distance(_obstacle(kind, q), np.array([x, y, z]))
+        assert d >= CLEAR - 1e-9
+
+
+def test_far_from_a_box_the_jacobian_stays_finite():
+    # 2.4 m out of a box: exp(BETA * 2.4) overflows the unshifted form (IPOPT then stopped
+    # with Invalid_Number_Detected on generated problem s7)
+    f = _row("box", BOX)
+    v, J = (np.asarray(a, float).ravel() for a in f([0.5 + CLEAR + 2.4, 0.0, 0.6]))
+    assert abs(v[0] - (2.4 - np.log(6) / BETA)) < 1e-6
+    assert np.allclose(J, [1.0, 0.0, 0.0])
