@@ -59,15 +59,21 @@ def test_jacobian_matches_casadi_ad(which):
     prob = _waypoint_problem() if which == "waypoints" else _compiled(which)
     pl = Planner(prob)
     assert pl.derivs.compiled  # a C compiler is on every machine we test on
-    f = ca.Function("ours", [pl.nlp["x"], pl.nlp["p"]], [pl.derivs.g, pl.derivs.jac])
+    f = ca.Function("ours", [pl.nlp["x"], pl.nlp["p"]],
+                    [pl.derivs.g, pl.derivs.jac, pl.derivs.jac_s])
     ad = _ad(pl)
+    X, Pp, g = pl.nlp["x"], pl.nlp["p"], pl.nlp["g"]
+    ad_s = ca.Function("ad_s", [X, Pp], [ca.jacobian(g, Pp)[:, pl.npar - 1]])  # s = 1/T
     for seed in range(2):
         x, p = _point(pl, seed)
-        g1, J1 = (np.asarray(ca.densify(v)) for v in f(x, p))
+        g1, J1, Js1 = (np.asarray(ca.densify(v)) for v in f(x, p))
         g2, J2 = (np.asarray(ca.densify(v)) for v in ad(x, p))
+        Js2 = np.asarray(ca.densify(ad_s(x, p)))
         assert np.all(np.isfinite(J1))
+        assert np.abs(Js2).max() > 0.0
         np.testing.assert_allclose(g1, g2, rtol=1e-11, atol=1e-12)
         np.testing.assert_allclose(J1, J2, rtol=1e-9, atol=1e-9 * np.abs(J2).max())
+        np.testing.assert_allclose(Js1, Js2, rtol=1e-9, atol=1e-9 * np.abs(Js2).max())
     if which == "a1_circle":
         # B-spline support: an instant sees only degree + 1 control points per coordinate
         assert pl.derivs.w < pl.nx
@@ -164,3 +170,32 @@ def test_auto_compiles_in_the_background_and_switches(tmp_path, monkeypatch):
     assert sorted(p.name for p in tmp_path.iterdir()) == [Path(pl.derivs.library).name]
     # a new planner of the same topology loads it directly
     assert Planner(load_problem(ROOT / "problems" / "c1_rest_to_rest.yaml")).derivs.compiled
+
+
+def test_free_duration_jacobian_matches_casadi_ad():
+    """The free-duration NLP (s = 1/T one more variable, see planner/mintime.py) uses the
+    compiled per-instant Jacobian with the column of s; the interpreted planner's solver uses
+    CasADi's AD of the graph.  Both at a point off the guess, s included."""
+    from cableplan.planner.mintime import _free_solver
+    d = _raw("c1_min_time")
+    out = {}
+    for compiled in (True, False):
+        dd = copy.deepcopy(d)
+        dd.setdefault("solver", {})["compile"] = compiled
+        pl = Planner(parse_problem(dd))
+        assert pl.derivs.compiled is compiled
+        jac = _free_solver(pl).get_function("nlp_jac_g")
+        prob = pl.problem
+        start, goal = pl.rest_outputs(prob.start), pl.rest_outputs(prob.goal)
+        T = 2.0
+        _, C0 = pl._guess(start, goal, T)
+        pl.set_scale(C0, start, goal, T)
+        x = pl._pack(C0, T) + 0.02 * np.random.default_rng(5).standard_normal(pl.nx)
+        x = np.concatenate([x, [1.0 / 1.7]])  # s away from the parameters' 1/T
+        p = pl.parameters(start, goal, np.full(len(prob.system.robots), 0.3), T)
+        out[compiled] = [np.asarray(ca.densify(v)) for v in jac(x, p)]
+    (g1, J1), (g2, J2) = out[True], out[False]
+    assert J1.shape == (pl.ng, pl.nx + 1)
+    assert np.abs(J2[:, -1]).max() > 1.0  # the rows do depend on s
+    np.testing.assert_allclose(g1, g2, rtol=1e-11, atol=1e-12 * np.abs(g2).max())
+    np.testing.assert_allclose(J1, J2, rtol=1e-9, atol=1e-9 * np.abs(J2).max())

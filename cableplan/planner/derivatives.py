@@ -82,7 +82,7 @@ class ConstraintDerivatives:
         # expression graph, numbers symbolic) and this file's source (how fg/fj derive from it)
         key = f"{inst.serialize()}|w={w}|{_SOURCE_DIGEST}"
         tag = hashlib.sha1(key.encode()).hexdigest()[:10]
-        names = [f"cp_g_{tag}", f"cp_jd_{tag}"]
+        names = [f"cp_g_{tag}", f"cp_jd_{tag}", f"cp_js_{tag}"]
         self._y, self._s, self._yaw, self._th, self._gi = y, ss, yw, th, gi
         self._hv = None
 
@@ -90,12 +90,14 @@ class ConstraintDerivatives:
             D = ca.SX.sym("D", ny, w)
             jd = ca.mtimes(ca.jacobian(gi, y), D).T  # (w, m)
             return [ca.Function(names[0], [y, ss, yw, th], [gi]),
-                    ca.Function(names[1], [y, ss, yw, th, D], [jd])]
+                    ca.Function(names[1], [y, ss, yw, th, D], [jd]),
+                    # d(rows)/ds: the free-duration NLP's column of s = 1/T
+                    ca.Function(names[2], [y, ss, yw, th], [ca.jacobian(gi, ss)])]
 
         self.compiled = False
         self.pending = False  # compiling in the background (compile="auto", not cached yet)
         self.library = None  # path of the compiled library (one per topology, see module doc)
-        fg = fj = None
+        fg = fj = fs = None
         if compile:
             try:
                 lib = compile_functions("cableplan_instant", build, on_compile=on_compile,
@@ -104,13 +106,13 @@ class ConstraintDerivatives:
                 if lib.get("pending"):
                     self.pending = True
                 else:
-                    fg, fj = lib[names[0]], lib[names[1]]
+                    fg, fj, fs = lib[names[0]], lib[names[1]], lib[names[2]]
                     self.compiled = True
             except Exception as exc:  # no compiler, read-only cache, gcc error
                 log.warning("planner: compiling the constraint derivatives failed (%s); "
                             "using CasADi's virtual machine (slower)", exc)
         if fg is None:
-            fg, fj = build()
+            fg, fj, fs = build()
         self.row_function = fg  # (y, s, yaw, theta) -> one instant's rows
 
         S = ca.repmat(s, 1, N)
@@ -118,6 +120,8 @@ class ConstraintDerivatives:
         TH = ca.repmat(theta, 1, N)
         g = ca.vec(fg.map(N)(Ytau, S, YW, TH))
         JDt = fj.map(N)(Ytau, S, YW, TH, ca.DM(np.concatenate(list(self.D), axis=1)))  # (w, m N)
+        # d(rows)/ds (m N, 1); the waypoint rows do not depend on s
+        self.jac_s = ca.vec(fs.map(N)(Ytau, S, YW, TH))
 
         # sparse Jacobian: instant rows from JDt, waypoint rows constant
         rows = np.repeat(np.arange(m * N), w)
@@ -135,6 +139,7 @@ class ConstraintDerivatives:
             vals_idx = np.concatenate([vals_idx, m * N * w + np.arange(er.size)])
             parts.append(ca.DM(Je[er, ec]))
             g = ca.vertcat(g, extra_rows)
+            self.jac_s = ca.vertcat(self.jac_s, ca.MX(extra_rows.numel(), 1))
             nrow += extra_rows.numel()
         self.g = g
         if len(parts) == 1 and w == nx and np.all(cols == np.arange(nx)):

@@ -41,7 +41,8 @@ def _free_solver(planner, exact: bool = False):
     cache = getattr(planner, "_free_nlp", None)
     if cache is None:
         cache = planner._free_nlp = {}
-    if exact not in cache:
+    key = (exact, planner.derivs.compiled)
+    if key not in cache:
         X, pp, f, g = planner.nlp["x"], planner.nlp["p"], planner.nlp["f"], planner.nlp["g"]
         F = ca.Function("fg", [X, pp], [f, g])
         nx = X.numel()
@@ -64,9 +65,17 @@ def _free_solver(planner, exact: bool = False):
             ipopt["hessian_approximation"] = "limited-memory"
         opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False,
                 "show_eval_warnings": False, "iteration_callback": planner._free_cb}
-        cache[exact] = ca.nlpsol("planner_free_T", "ipopt",
-                                 {"x": Xe, "p": pe, "f": fe, "g": ge}, opts)
-    return cache[exact]
+        if planner.derivs.compiled:
+            # the compiled per-instant Jacobian with the column of s (measured on
+            # c1_min_time: CasADi's AD of the graph took 51 ms per Jacobian, half of the
+            # limited-memory solve's time)
+            pe_s = ca.vertcat(pe[:i], Xe[nx], pe[i + 1:])
+            gj, J, Js = planner.jac_gs(Xe[:nx], pe_s)
+            opts["jac_g"] = ca.Function("nlp_jac_g", [Xe, pe], [gj, ca.horzcat(J, Js)],
+                                        ["x", "p"], ["g", "jac_g_x"])
+        cache[key] = ca.nlpsol("planner_free_T", "ipopt",
+                               {"x": Xe, "p": pe, "f": fe, "g": ge}, opts)
+    return cache[key]
 
 
 def _canonical(v: np.ndarray, digits: int = 8) -> np.ndarray:
