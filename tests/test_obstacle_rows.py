@@ -31,6 +31,21 @@ def _plain(kind, q, x):
         return np.log(np.exp(BETA * t).sum()) / BETA - np.log(len(t)) / BETA
 
 
+def _terms(kind, q, x):
+    """The distances to the half-spaces and their gradients (unit normals) in x."""
+    if kind == "box":
+        E = np.eye(3)
+        t = [v for i in range(3) for v in (q[i] - CLEAR - x[i], x[i] - q[3 + i] - CLEAR)]
+        N = [v for i in range(3) for v in (-E[i], E[i])]
+    else:
+        r = np.array([x[0] - q[0], x[1] - q[1]])
+        d = np.sqrt(r @ r + 1e-12)
+        t = [d - q[2] - CLEAR, q[3] - CLEAR - x[2], x[2] - q[4] - CLEAR]
+        N = [np.array([r[0] / d, r[1] / d, 0.0]), np.array([0.0, 0.0, -1.0]),
+             np.array([0.0, 0.0, 1.0])]
+    return np.array(t), np.array(N)
+
+
 def _obstacle(kind, q):
     if kind == "box":
         return Obstacle(type="box", lo=tuple(q[:3]), hi=tuple(q[3:]))
@@ -50,7 +65,10 @@ def test_smooth_obstacle_row_is_finite_exact_and_conservative(kind, x, y, z):
     plain = _plain(kind, q, [x, y, z])
     if np.isfinite(plain):
         assert abs(v[0] - plain) < 1e-9 * max(1.0, abs(plain))
-    # the soft maximum's gradient is a convex combination of the half-spaces' unit normals
+    # the soft maximum's gradient: the half-spaces' unit normals weighted by the softmax
+    t, N = _terms(kind, q, np.array([x, y, z]))
+    w = np.exp(BETA * (t - t.max()))
+    np.testing.assert_allclose(J, (w / w.sum()) @ N, atol=1e-9)
     assert np.linalg.norm(J) <= 1.0 + 1e-9
     if v[0] >= 0:  # the row admits the point: it is out of the grown obstacle
         d = signed_distance(_obstacle(kind, q), np.array([x, y, z]))
