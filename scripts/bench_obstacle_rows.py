@@ -111,10 +111,12 @@ def main(argv=None) -> int:
         print(f"s{seed}: plain {pair['plain']['status'][:30]} | shifted "
               f"{pair['shifted']['status'][:30]}", flush=True)
 
-    def count(form, pred):
-        return sum(bool(pred(r[form])) for r in rows)
+    same = [r for r in rows if r["same_guess"]]
 
-    summ = {f: dict(problems=len(rows), converged=count(f, lambda x: x["ok"]),
+    def count(form, pred):  # over the pairs that started from the same point
+        return sum(bool(pred(r[form])) for r in same)
+
+    summ = {f: dict(problems=len(same), converged=count(f, lambda x: x["ok"]),
                     invalid_number=count(f, lambda x: "Invalid_Number" in x["status"]),
                     diverged=count(f, lambda x: x["status"].startswith("diverged")),
                     max_iter=count(f, lambda x: "Maximum_Iterations" in x["status"]))
@@ -131,9 +133,10 @@ def main(argv=None) -> int:
     L = ["# Obstacle rows: the first attempt with the plain and the shifted soft maximum", "",
          f"{meta['date']}, {meta['machine']}, commit `{meta['commit']}`.  The ladder's first "
          "attempt (objective Hessian, at most 100 iterations) on every generated suite problem "
-         "with an obstacle, each form in a fresh process from the same initial point "
-         f"({meta['same_guess']} of {len(rows)} pairs checked identical).  Reproduce: "
-         f"`{meta['command']}`.", "",
+         "with an obstacle, each form in a fresh process.  The summary counts the pairs that "
+         f"started from the same initial point ({meta['same_guess']} of {len(rows)}; the "
+         "others got another front-end path in the second process: the front end's searches "
+         f"are time-limited).  Reproduce: `{meta['command']}`.", "",
          "| form | problems | converged | Invalid_Number_Detected | diverged | 100 iterations |",
          "|---|---|---|---|---|---|"]
     for f in ("plain", "shifted"):
@@ -142,10 +145,15 @@ def main(argv=None) -> int:
                  f"{s['diverged']} | {s['max_iter']} |")
     L += ["", "## Every problem", "",
           "| problem | plain | iterations | shifted | iterations |", "|---|---|---|---|---|"]
+    L[-2] = "| problem | same initial point | plain | iterations | shifted | iterations |"
+    L[-1] = "|---|---|---|---|---|---|"
+
+    def cell(x):
+        return " ".join(str(x["status"]).split())[:50]
     for r in rows:
         p, s = r["plain"], r["shifted"]
-        L.append(f"| suite s{p['seed']} | {p['status'][:50]} | {p['iterations']} | "
-                 f"{s['status'][:50]} | {s['iterations']} |")
+        L.append(f"| suite s{p['seed']} | {'yes' if r['same_guess'] else 'no'} | {cell(p)} | "
+                 f"{p['iterations']} | {cell(s)} | {s['iterations']} |")
     out.with_suffix(".md").write_text("\n".join(L) + "\n")
     return 0
 

@@ -37,6 +37,11 @@ def _solve(d, initial=None):
     then finds the optimum next to it, in the same homotopy class)."""
     d = copy.deepcopy(d)
     d.setdefault("solver", {})["compile"] = False
+    # a time limit no solve here gets near: with the default 120 s, the ladder's exact-Hessian
+    # attempt (half of what is left) stopped at its 60 s share on a loaded machine (the free
+    # plan of test_separation_binds takes 118 exact iterations, 26 s when idle) and returned
+    # another plan; the outcome of the test must not depend on the load
+    d["solver"].setdefault("time_limit", 900.0)
     plan = Planner(parse_problem(d)).solve(initial=initial)
     assert plan.success, plan.status
     return plan
