@@ -216,3 +216,28 @@ def test_no_attempt_exceeds_max_iter():
     att = plan.info["attempts"]
     assert any("straight through" in a["strategy"] for a in att), att
     assert all(a["iterations"] <= 3 for a in att), att
+
+
+def test_fallback_planners_never_wait_for_gcc(tmp_path, monkeypatch):
+    """With solver.compile: true, building a planner waits for gcc.  The ladder's fallback
+    planners (more instants, more segments) are built while the time limit runs, so they must
+    not wait: with nothing cached they run interpreted while gcc builds in the background
+    (c3_thin_cylinder's more-segments planner waited about 60 s past its time limit)."""
+    import time
+
+    from cableplan.planner.ladder import fallback_planner
+    d = _problem()
+    d.setdefault("solver", {})["compile"] = True
+    pl = Planner(parse_problem(d))
+    assert pl.derivs.compiled
+    monkeypatch.setenv("CABLEPLAN_CACHE", str(tmp_path))  # an empty cache: nothing is built
+    t0 = time.monotonic()
+    more = fallback_planner(pl, segments=pl.segments + 8)
+    finer = fallback_planner(pl, samples=2 * pl.N, segments=pl.segments)
+    assert not more.derivs.compiled and more.derivs.pending
+    assert not finer.derivs.compiled and finer.derivs.pending
+    assert more.compile_mode == finer.compile_mode == "auto"
+    assert more.N == pl.N and finer.N == 2 * pl.N and more.segments == pl.segments + 8
+    while not (more.derivs.library_ready() and finer.derivs.library_ready()):
+        assert time.monotonic() - t0 < 300, "background compile did not finish"
+        time.sleep(0.5)

@@ -242,15 +242,14 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
     # 4. more instants, from the best point so far
     if L.solved is None and L.remaining() > 0:
         best = min(L.candidates, key=lambda c: c[0])[1]
-        finer = type(planner)(prob, samples=2 * planner.N, progress=planner.progress,
-                              segments=planner.segments)
+        finer = fallback_planner(planner, samples=2 * planner.N, segments=planner.segments)
         finer._scale = planner._scale
         L.attempt(f"{2 * planner.N} instants, exact Hessian", finer,
                   finer._pack(best.coeffs, T), "exact")
 
     # 5. more segments, from the guess
     if L.solved is None and L.remaining() > 0 and planner.path is None:
-        more = type(planner)(prob, progress=planner.progress, segments=planner.segments + 8)
+        more = fallback_planner(planner, segments=planner.segments + 8)
         more._scale = None
         if motion is not None:
             C, _, _ = guide.guess(motion, more.basis, more.K, T, more.N)
@@ -261,6 +260,17 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
         L.attempt(f"{more.segments} segments, exact Hessian", more, more._pack(C, T),
                   "exact", last=True)
     return L.result()
+
+
+def fallback_planner(planner, **kw):
+    """Another planner for the same problem (more instants, more segments, ...) that never
+    waits for gcc: with ``solver.compile: true`` it uses a cached library or compiles one in
+    the background and runs interpreted meanwhile (``auto``).  Measured on c3_thin_cylinder
+    with ``compile: true``: the more-segments planner of step 5, built with the time limit
+    nearly spent, waited about 60 s for gcc past the limit (solve 224 s, limit 120 s)."""
+    mode = planner.compile_mode
+    return type(planner)(planner.problem, progress=planner.progress,
+                         compile="auto" if mode is True else mode, **kw)
 
 
 def _on_basis(plan, planner, start, goal) -> dict:

@@ -83,8 +83,11 @@ class Planner:
     """
 
     def __init__(self, problem, samples: int | None = None, progress: bool = False,
-                 tau=None, segments: int | None = None):
+                 tau=None, segments: int | None = None, compile=None):
         self.problem = problem
+        # solver.compile, or the caller's choice (the ladder's fallback planners never wait
+        # for gcc: see ladder.fallback_planner)
+        self.compile_mode = problem.solver["compile"] if compile is None else compile
         self.fm = problem.flatmap
         self.K = self.fm.order
         self.progress = progress
@@ -289,7 +292,7 @@ class Planner:
         # with the objective-only Hessian, a first attempt capped at 100 iterations; the
         # exact-Hessian retry (see _solve_fixed) gets the full max_iter
         self._deriv_args = (Ytau, X, P, s, yawp, TP, ca.vertcat(*gw) if gw else None)
-        self._setup_derivatives(prob.solver["compile"])
+        self._setup_derivatives(self.compile_mode)
         self.build_time_s = time.perf_counter() - t0
 
     def _setup_derivatives(self, compile):
