@@ -79,11 +79,11 @@ def _free_solver(planner, exact: bool = False):
 
 
 def _canonical(v: np.ndarray, digits: int = 8) -> np.ndarray:
-    """``v`` rounded to ``digits`` significant digits: the free NLP (CasADi's AD, the same
-    code whatever derivatives the fixed-duration solves used) then starts from the same
+    """``v`` rounded to ``digits`` significant digits: the free NLP then starts from the same
     numbers whether the first solve ran compiled or interpreted (they differ by ~1e-12), so
     it lands on the same local optimum (measured on c1_min_time without rounding: 1.6012 s
-    compiled, 1.5988 s interpreted)."""
+    compiled, 1.5988 s interpreted; rounded, with the free NLP's own Jacobian compiled or
+    CasADi's AD, 1.604614606103 s both, to 3e-13 s)."""
     v = np.asarray(v, float)
     with np.errstate(divide="ignore", invalid="ignore"):
         e = np.where(v != 0, np.floor(np.log10(np.abs(v))), 0.0)
