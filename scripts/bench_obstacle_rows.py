@@ -30,22 +30,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "scripts"))
 
 
-def _plain(kind, q, p, clearance):
+def _plain_soft_max(v):
     """The unshifted soft maximum (the planner's form before the shift)."""
     import casadi as ca
 
     from cableplan.planner.constraints import obstacles as O
-    if kind == "sphere":
-        return ca.sumsqr(p - q[0:3]) - (q[3] + clearance) ** 2
-    if kind == "cylinder":
-        dxy = ca.sqrt((p[0] - q[0]) ** 2 + (p[1] - q[1]) ** 2 + 1e-12)
-        terms = [dxy - q[2] - clearance, q[3] - clearance - p[2], p[2] - q[4] - clearance]
-    else:
-        terms = []
-        for i in range(3):
-            terms += [q[i] - clearance - p[i], p[i] - q[3 + i] - clearance]
-    v = ca.vertcat(*terms)
-    return ca.log(ca.sum1(ca.exp(O.BETA * v))) / O.BETA - np.log(len(terms)) / O.BETA
+    return ca.log(ca.sum1(ca.exp(O.BETA * v))) / O.BETA - np.log(v.numel()) / O.BETA
 
 
 def child(seed: int, form: str) -> dict:
@@ -54,7 +44,7 @@ def child(seed: int, form: str) -> dict:
     from cableplan.planner.constraints import obstacles as O
     from cableplan.problem import parse_problem
     if form == "plain":
-        O._smooth_outside = _plain
+        O._soft_max = _plain_soft_max
     d = generate_problem(seed, "suite").problem
     d.setdefault("solver", {})["compile"] = False
     pl = Planner(parse_problem(d))

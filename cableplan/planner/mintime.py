@@ -69,8 +69,9 @@ def _free_solver(planner, exact: bool = False):
             # the compiled per-instant Jacobian with the column of s (measured on
             # c1_min_time: CasADi's AD of the graph took 51 ms per Jacobian, half of the
             # limited-memory solve's time)
-            pe_s = ca.vertcat(pe[:i], Xe[nx], pe[i + 1:])
-            gj, J, Js = planner.jac_gs(Xe[:nx], pe_s)
+            dv = planner.derivs
+            gjs = ca.Function("nlp_jac_gs", [X, pp], [dv.g, dv.jac, dv.jac_s])
+            gj, J, Js = gjs(Xe[:nx], ca.vertcat(pe[:i], Xe[nx], pe[i + 1:]))
             opts["jac_g"] = ca.Function("nlp_jac_g", [Xe, pe], [gj, ca.horzcat(J, Js)],
                                         ["x", "p"], ["g", "jac_g_x"])
         cache[key] = ca.nlpsol("planner_free_T", "ipopt",

@@ -305,9 +305,6 @@ class Planner:
         pp = self.nlp["p"]
         self.jac_g = ca.Function("nlp_jac_g", [X, pp], [self.derivs.g, self.derivs.jac],
                                  ["x", "p"], ["g", "jac_g_x"])
-        # with the column of s = 1/T too (the free-duration NLP's, see .mintime)
-        self.jac_gs = ca.Function("nlp_jac_gs", [X, pp],
-                                  [self.derivs.g, self.derivs.jac, self.derivs.jac_s])
         self._solvers = {}
         self._sqp = None
 

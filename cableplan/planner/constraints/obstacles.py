@@ -72,13 +72,18 @@ def _smooth_outside(kind, q, p, clearance):
         terms = []
         for i in range(3):
             terms += [q[i] - clearance - p[i], p[i] - q[3 + i] - clearance]
-    v = ca.vertcat(*terms)
-    # shifted by the largest term: exp never overflows (a point 2.4 m out of a box's
-    # half-space gave exp(300 * 2.4) = inf, a NaN Jacobian and IPOPT's Invalid_Number_Detected
-    # on generated problems) nor underflows to log(0) deep inside; the shift cancels exactly
-    # in the value and in the derivative (the softmax weights)
+    return _soft_max(ca.vertcat(*terms))
+
+
+def _soft_max(v):
+    """Conservative soft maximum of the half-space distances ``v``: log-sum-exp minus
+    log(m)/BETA, never above the true maximum.  Shifted by the largest term: exp never
+    overflows (a point 2.4 m out of a box's half-space gave exp(300 * 2.4) = inf, a NaN
+    Jacobian and IPOPT's Invalid_Number_Detected on generated problems) nor underflows to
+    log(0) deep inside; the shift cancels exactly in the value and in the derivative (the
+    softmax weights)."""
     top = ca.mmax(v)
-    return top + ca.log(ca.sum1(ca.exp(BETA * (v - top)))) / BETA - np.log(len(terms)) / BETA
+    return top + ca.log(ca.sum1(ca.exp(BETA * (v - top)))) / BETA - np.log(v.numel()) / BETA
 
 
 class ObstacleConstraint(Constraint):
