@@ -17,7 +17,8 @@ front end), not the interpreter start and the imports (a killed solve: the whole
 With ``--compile`` the constraint derivatives are compiled to C (``solver.compile: true``) and
 each problem is solved twice: first untimed, which compiles and caches every library its solve
 needs (one per topology and spline layout; gcc takes 5-60 s each), then timed, with the cache
-warm (the targets are for cached compiled derivatives, a user's second run of a problem).  A
+warm (the targets are for cached compiled derivatives, a user's second run of a problem; the
+exact Hessian's library, which a run compiles in the background, is waited for).  A
 timed run whose library is still not cached (its first run took another path through the
 recovery ladder, or gcc took longer than the first run) runs with ``compile: auto``,
 interpreted, and is flagged ``interpreted (library not cached)``; the background compiler it
@@ -74,6 +75,21 @@ def _stop_background_builds():
             shutil.rmtree(b, ignore_errors=True)
         for lock in d.glob("*.building"):
             lock.unlink(missing_ok=True)
+
+
+def _wait_background_builds(timeout: float = 900.0):
+    """Wait until no background compile is running in the cache (a warm run's exact-Hessian
+    library is compiled in the background, see cableplan.planner.hessian)."""
+    import time
+    from cableplan.compiled import cache_dir
+    d = cache_dir()
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        locks = [p for p in d.glob("*.building") if time.time() - p.stat().st_mtime < 900] \
+            if d.is_dir() else []
+        if not locks:
+            return
+        time.sleep(1.0)
 
 
 def _ok(res) -> bool:
@@ -214,6 +230,7 @@ def main(argv=None) -> int:
             warm = {"wall_s": None}
             if a.compile and not a.no_warm:  # untimed: compiles what this solve needs
                 warm = rob.solve_in_subprocess(data, a.limit + 600.0, Path(tmp), f"w{i}")
+                _wait_background_builds()
                 if a.warm_only:
                     print(f"[{i + 1}/{len(jobs)}] {name}: cache warmed in "
                           f"{warm['wall_s']:.1f} s", flush=True)

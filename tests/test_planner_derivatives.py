@@ -199,3 +199,72 @@ def test_free_duration_jacobian_matches_casadi_ad():
     assert np.abs(J2[:, -1]).max() > 1.0  # the rows do depend on s
     np.testing.assert_allclose(g1, g2, rtol=1e-11, atol=1e-12 * np.abs(g2).max())
     np.testing.assert_allclose(J1, J2, rtol=1e-9, atol=1e-9 * np.abs(J2).max())
+
+
+def _lagrangian_hessian_ad(pl):
+    X, Pp = pl.nlp["x"], pl.nlp["p"]
+    lf, lg = ca.MX.sym("lf"), ca.MX.sym("lg", pl.nlp["g"].sparsity())
+    L = lf * pl.nlp["f"] + ca.dot(lg, pl.nlp["g"])
+    return ca.Function("h_ad", [X, Pp, lf, lg], [ca.triu(ca.hessian(L, X)[0])])
+
+
+@pytest.mark.parametrize("which,weights,compiled", [
+    ("c1_rest_to_rest", {}, True),
+    ("c1_rest_to_rest", {"formation": 2.0, "thrust": 0.5}, False),
+    ("a1_circle", {"thrust": 1.0}, False),
+])
+def test_exact_hessian_matches_casadi_ad(which, weights, compiled):
+    """The exact-Hessian solver's hess_lag (cableplan/planner/hessian.py: per-instant second
+    derivatives of the rows and the objective's nonlinear terms, plus the quadratic terms'
+    Hessian) equals CasADi's Hessian of the whole NLP's Lagrangian, interpreted and compiled;
+    with the formation and thrust terms, whose Hessian goes through the flatness map too."""
+    d = copy.deepcopy(_raw(which))
+    d.setdefault("objective", {}).update(weights)
+    d.setdefault("solver", {})["compile"] = False
+    pl = Planner(parse_problem(d))
+    eh = pl.exact_hessian
+    assert not eh.compiled and eh.function() is None  # compile: false, CasADi's Hessian
+    ours = eh.interpreted()
+    ad = _lagrangian_hessian_ad(pl)
+    x, p = _point(pl, 4)
+    rng = np.random.default_rng(9)
+    p[pl.npar] = 0.37  # the snap scale
+    p[pl.npar + 1:pl.npar + 1 + len(pl.problem.system.robots)] = 0.3  # hover thrusts
+    if pl._form_resid is not None:
+        nref = pl.form_ref.numel()
+        p[pl.npar + 1 + len(pl.problem.system.robots):][:nref] = 0.1 * rng.standard_normal(nref)
+    lam = rng.standard_normal(pl.ng)
+    H1 = np.asarray(ca.densify(ours(x, p, 0.8, lam)))
+    H2 = np.asarray(ca.densify(ad(x, p, 0.8, lam)))
+    assert np.abs(H2).max() > 0 and np.all(np.isfinite(H1))
+    np.testing.assert_allclose(H1, H2, rtol=1e-8, atol=1e-10 * np.abs(H2).max())
+    # the objective's part alone (lam_g = 0): the formation/thrust curvature is there
+    H1f = np.asarray(ca.densify(ours(x, p, 1.0, 0 * lam)))
+    H2f = np.asarray(ca.densify(ad(x, p, 1.0, 0 * lam)))
+    np.testing.assert_allclose(H1f, H2f, rtol=1e-8, atol=1e-10 * np.abs(H2f).max())
+
+    if not compiled:
+        return
+    # the compiled per-instant Hessian (built here directly, waiting for gcc) gives the same
+    from cableplan.compiled import compile_functions
+    lib = compile_functions("cableplan_hessian", lambda: [eh._instant()], key=eh.key,
+                            names=[eh.name])
+    H3 = np.asarray(ca.densify(eh._assemble(lib[eh.name])(x, p, 0.8, lam)))
+    np.testing.assert_allclose(H3, H1, rtol=1e-12, atol=1e-12 * np.abs(H1).max())
+
+
+def test_exact_hessian_solver_uses_the_compiled_library_once_cached():
+    """Once the per-instant Hessian's library is in the cache, a planner's exact-Hessian
+    solver uses it (compile auto; the solvers are keyed by it)."""
+    d = _raw("c1_rest_to_rest")
+    d.setdefault("solver", {})["compile"] = "auto"
+    pl = Planner(parse_problem(d))
+    from cableplan.compiled import compile_functions
+    eh = pl.exact_hessian
+    # make sure the library exists (another test or run may have built it)
+    compile_functions("cableplan_hessian", lambda: [eh._instant()], key=eh.key,
+                      names=[eh.name])
+    pl2 = Planner(parse_problem(d))
+    s = pl2.solver("exact")
+    assert pl2.exact_hessian.compiled and pl2.exact_hessian.library
+    assert s is pl2.solver("exact")

@@ -127,6 +127,7 @@ class Planner:
         self.strict_stationary = False
         self._cb = None
         self._solvers = {}
+        self._exact_h = None
         self._build()
 
     def _prepare_guide(self):
@@ -246,6 +247,7 @@ class Planner:
         f = w["snap"] * snap / self.snap_scale
         if w["time"] > 0:
             f += w["time"] * T
+        f_quad = f  # the terms quadratic in X (snap, time; path below): see .hessian
         if w["thrust"] > 0:
             self.hover = ca.MX.sym("hover", nR)
             f += w["thrust"] * ca.sumsqr(TH - ca.repmat(self.hover, 1, N)) * T / N
@@ -259,6 +261,7 @@ class Planner:
                 pos = ca.mtimes(Bk[0], C[q]).T
                 err += ca.sumsqr(pos - ref[3 * i:3 * i + 3, :])
             f += PATH_WEIGHT * err / N
+            f_quad = f_quad + PATH_WEIGHT * err / N
         else:
             self.ref = ca.MX.sym("ref", 0, 0)
         # formation: mean squared deviation of the robots' relative positions from the
@@ -267,6 +270,7 @@ class Planner:
         self.form_ref = ca.MX.sym("form_ref", REL.size1(), N)
         self._form_resid = None
         self._f_base = f  # the objective without the formation term
+        self._f_quad = f_quad
         if w["formation"] > 0 and nR > 1:
             self._form_resid = ca.vec(REL - self.form_ref) / FORMATION_LENGTH
             self._form_weight = w["formation"] / N
@@ -325,22 +329,31 @@ class Planner:
         return self._cb
 
     def solver(self, hessian: str = "objective", warm: bool = False,
-               max_iter: int | None = None):
+               max_iter: int | None = None, theta_max_fact: float | None = None):
         """The IPOPT solver with the ``hessian`` ("objective": the objective's own Hessian,
         convex, no curvature of the constraints; "exact": the Lagrangian's; "lbfgs": IPOPT's
         limited-memory approximation, for when the exact one is too slow), built once."""
-        key = (hessian, warm, max_iter, self.derivs.compiled)
+        hc = None
+        if hessian == "exact" and not self.problem.solver["expand"]:
+            self.exact_hessian.refresh()
+            hc = self.exact_hessian.compiled
+        key = (hessian, warm, max_iter, self.derivs.compiled, hc, theta_max_fact)
         if key not in self._solvers:
             self._solvers[key] = self._make_solver(warm, max_iter, exact=hessian == "exact",
-                                                   lbfgs=hessian == "lbfgs")
+                                                   lbfgs=hessian == "lbfgs",
+                                                   theta_max_fact=theta_max_fact)
         return self._solvers[key]
 
     def _make_solver(self, warm: bool, max_iter: int | None = None, exact: bool = False,
-                     lbfgs: bool = False):
+                     lbfgs: bool = False, theta_max_fact: float | None = None):
         prob = self.problem
         ipopt = {"print_level": 0, "max_iter": max_iter or prob.solver["max_iter"],
                  "tol": prob.solver["tol"],
                  "mu_strategy": "adaptive", "sb": "yes", "acceptable_tol": 1e-6}
+        if theta_max_fact is not None:
+            # IPOPT's filter refuses trial points whose (scaled) constraint violation exceeds
+            # theta_max_fact * max(1, the first iterate's): default 1e4 (see ladder, 1b)
+            ipopt["theta_max_fact"] = float(theta_max_fact)
         if warm:
             # measured on c1 (5 cm goal change): mu_init 1e-4 + adaptive took 14-19
             # iterations; mu_init 1e-6 + monotone, 24-26 (interior-point warm starts are weak)
@@ -355,6 +368,12 @@ class Planner:
             opts["jac_g"] = self.jac_g
         if lbfgs:
             ipopt["hessian_approximation"] = "limited-memory"
+        elif exact and not prob.solver["expand"]:
+            # instant by instant and compiled, when cached (see .hessian; s91: 0.26 s per
+            # Hessian through CasADi's AD of the whole graph, 12.5 ms compiled)
+            h = self.exact_hessian.function()
+            if h is not None:
+                opts["hess_lag"] = h
         elif not exact:
             # the snap/time/thrust objective's exact Hessian without the constraints' curvature:
             # convex, no regularization, and no second derivatives of the deep flatness chain
@@ -369,6 +388,15 @@ class Planner:
         opts["iteration_callback"] = self._callback()
         opts["show_eval_warnings"] = False
         return ca.nlpsol("planner", "ipopt", self.nlp, opts)
+
+    @property
+    def exact_hessian(self):
+        """The exact Lagrangian Hessian, instant by instant (:class:`.hessian.ExactHessian`),
+        built the first time an exact-Hessian solver is."""
+        if self._exact_h is None:
+            from .hessian import ExactHessian
+            self._exact_h = ExactHessian(self)
+        return self._exact_h
 
     def objective_hessian(self):
         """The objective's Hessian in X (see :func:`.objective.objective_hessian`)."""
@@ -587,7 +615,7 @@ class Planner:
     def run(self, x0: np.ndarray, start, goal, hover, T: float, hessian: str = "objective",
             lam=None, max_iter: int | None = None, deadline: float | None = None,
             theta=None, stall: bool = False, slow_s: float | None = None,
-            diverge: bool = False) -> Plan:
+            diverge: bool = False, theta_max_fact: float | None = None) -> Plan:
         """One IPOPT solve from ``x0`` (and multipliers ``lam`` = (lam_x, lam_g): a warm
         start); stops at ``deadline`` (perf_counter seconds).  Returns a Plan (no dense check
         yet) whose ``info`` has ``ipopt_success``, ``status``, ``iterations``, ... and ``x``,
@@ -595,8 +623,10 @@ class Planner:
         stalls (see callbacks.Progress), for the ladder's attempts before its last; ``slow_s``:
         stop after two iterations averaging more than this many seconds (status "slow");
         ``diverge``: stop when the iterates leave the feasible region far behind (status
-        "diverged", see callbacks.DIVERGED)."""
-        solver = self.solver(hessian, warm=lam is not None, max_iter=max_iter)
+        "diverged", see callbacks.DIVERGED); ``theta_max_fact``: IPOPT's bound on the
+        filter's constraint violation, relative to the first iterate's (default 1e4)."""
+        solver = self.solver(hessian, warm=lam is not None, max_iter=max_iter,
+                             theta_max_fact=theta_max_fact)
         p_all = self.parameters(start, goal, hover, T, theta)
         args = dict(x0=x0, p=p_all, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
         if lam is not None:
