@@ -4,15 +4,15 @@ Each generated problem (``cableplan generate --family suite --seed S``) is solve
 ``Planner(problem).solve()`` in fresh Python processes, one at a time, alternating the two
 planners problem by problem (the machine is shared: interleaving exposes both to the same
 load), with ``solver.compile: true`` and ``solver.time_limit`` LIMIT.  Before the timed runs,
-an untimed run of each planner fills the compile cache (and waits for the background compiles
-it started), so the timed runs are a user's second run.  The earlier commit is checked out
+an untimed run (of the new planner by default, time limit WARM_LIMIT) fills the compile cache
+and waits for the background compiles it started, so the timed runs are a user's second run.  The earlier commit is checked out
 into a temporary git worktree.
 
 Writes OUT.md and OUT.json: per problem and planner, the verdict, whether IPOPT converged,
 wall time, iterations and every attempt of the recovery ladder; and the medians.
 
 Run: python scripts/bench_ab.py --old COMMIT --seeds 7 21 37 ... [--limit 60]
-     [--out results/ab]
+     [--warm new] [--warm-limit 20] [--out results/ab]
 """
 from __future__ import annotations
 
@@ -83,6 +83,10 @@ def main(argv=None) -> int:
     ap.add_argument("--old", required=True, help="the earlier commit")
     ap.add_argument("--seeds", type=int, nargs="+", required=True)
     ap.add_argument("--limit", type=float, default=60.0)
+    ap.add_argument("--warm", nargs="*", default=["new"], choices=["old", "new"],
+                    help="planners whose untimed run fills the cache first (default: new)")
+    ap.add_argument("--warm-limit", type=float, default=20.0,
+                    help="time limit of the untimed runs (s)")
     ap.add_argument("--out", default=str(ROOT / "results" / "ab"))
     a = ap.parse_args(argv)
     old_rev = subprocess.run(["git", "rev-parse", "--short", a.old], cwd=ROOT, check=True,
@@ -105,8 +109,10 @@ def main(argv=None) -> int:
                                 "suite", "--seed", str(s), "--out", str(pfile)], check=True,
                                cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)),
                                capture_output=True)
-                for k, tree in trees.items():  # untimed: fill the compile cache
-                    _solve(tree, pfile, a.limit, work, f"w{k}{s}")
+                # untimed: fill the compile cache (the constraint-Jacobian libraries are
+                # keyed by the code, so the old planner shares those the new one compiles)
+                for k in a.warm:
+                    _solve(trees[k], pfile, a.warm_limit, work, f"w{k}{s}")
                     _wait_builds()
                 row = {"seed": s}
                 for k, tree in trees.items():
@@ -120,7 +126,7 @@ def main(argv=None) -> int:
     out = Path(a.out)
     meta = {"date": datetime.now().strftime("%Y-%m-%d %H:%M"), "machine": platform.machine(),
             "cores": os.cpu_count(), "old": old_rev, "new": new_rev + (" + edits" if dirty else ""),
-            "limit_s": a.limit, "seeds": a.seeds}
+            "limit_s": a.limit, "seeds": a.seeds, "warm": a.warm}
     out.with_suffix(".json").write_text(json.dumps({"meta": meta, "rows": rows}, indent=1))
     out.with_suffix(".md").write_text(_markdown(meta, rows))
     return 0
@@ -134,7 +140,7 @@ def _markdown(meta, rows) -> str:
     L = [f"# A/B: planner {meta['old']} (old) against {meta['new']} (new)", "",
          f"{meta['date']}, {meta['machine']}, {meta['cores']} cores (shared); each problem in "
          f"fresh processes, old and new alternating, compile cache warm (an untimed run of "
-         f"each first), solver.time_limit {meta['limit_s']:g} s.  *solved*: verdict solved "
+         f"{' and '.join(meta['warm'])} first), solver.time_limit {meta['limit_s']:g} s.  *solved*: verdict solved "
          "and a clean dense check; *optimal*: an attempt converged (else the plan is a "
          "feasible point returned at the time limit).", "",
          f"Reproduce: `python scripts/bench_ab.py --old {meta['old']} --seeds "
