@@ -18,8 +18,8 @@ def _snap_cost(p: Polynomial) -> float:
 def test_min_snap_blend_has_least_snap_among_admissible(c, j):
     s = Polynomial(min_snap_coefficients())
     for k in range(4):
-        assert abs(s.deriv(k)(0.0) - (0.0)) < 1e-12
-        assert abs(s.deriv(k)(1.0) - (1.0 if k == 0 else 0.0)) < 1e-12
+        assert abs(s.deriv(k)(0.0) - (0.0)) < 1e-9  # coefficients up to 8400
+        assert abs(s.deriv(k)(1.0) - (1.0 if k == 0 else 0.0)) < 1e-9
     # u^4 (1-u)^4 u^j keeps every boundary condition; any such change costs snap
     bump = Polynomial([0, 1]) ** (4 + j) * Polynomial([1, -1]) ** 4
     assert _snap_cost(s + c * bump) > _snap_cost(s)

@@ -206,34 +206,6 @@ def test_a_diverging_objective_hessian_attempt_hands_over_to_the_exact_hessian(m
     assert all(chk[k] == 0.0 for k in ("thrust", "tilt", "tension", "floor"))
 
 
-def test_a_divergence_from_a_feasible_guess_retries_with_a_bounded_filter(monkeypatch):
-    """When the objective-Hessian attempt diverges from a guess that meets every limit, the
-    ladder's next attempt is the same guess with IPOPT's filter bounded (theta_max_fact =
-    BOUNDED_FILTER, a solver of its own), and the plan meets every limit.  Here the first
-    attempt is declared diverged at its first iterate (the rule itself is tested above)."""
-    from cableplan.planner import callbacks, ladder
-    real = callbacks.Progress._diverged
-    calls = {"n": 0}
-
-    def first_only(self):
-        if len(self.history) >= 2 and calls["n"] == 0:
-            calls["n"] += 1
-            return True
-        return real(self)
-    monkeypatch.setattr(callbacks.Progress, "_diverged", first_only)
-    d = copy.deepcopy(ANCHORED_A4)
-    d.setdefault("solver", {})["compile"] = False
-    pl = Planner(parse_problem(d))
-    plan = pl.solve()
-    att = plan.info["attempts"]
-    assert att[0]["status"].startswith("diverged") and att[0]["iterations"] <= 2
-    assert att[1]["strategy"].endswith("objective Hessian, bounded filter")
-    assert any(k[-1] == ladder.BOUNDED_FILTER for k in pl._solvers)
-    assert plan.success and plan.info["verdict"] == "solved"
-    chk = plan.check()
-    assert all(chk[k] == 0.0 for k in ("thrust", "tilt", "tension", "floor"))
-
-
 def test_no_attempt_exceeds_max_iter():
     """``solver.max_iter`` bounds every attempt of the ladder, the later objective-Hessian
     attempts (straight through, after the detour) included."""

@@ -7,8 +7,6 @@ within ``solver.time_limit`` seconds (each IPOPT run is stopped at its share of 
    straight motion runs into an obstacle), or the path's curve / the waypoints' minimum-snap
    spline / ``initial``; with the objective's Hessian (cheap; stopped when its iterates
    diverge from the equilibrium manifold, see callbacks.DIVERGED);
-   1b. when 1 diverged from a feasible guess: the same with IPOPT's filter bounded near the
-   feasible region (BOUNDED_FILTER);
 2. the same guess with the exact Hessian (when 1 used the objective's and did not solve);
 3. with obstacles: the front end's detour (when 1 went straight), the obstacle homotopy
    (obstacles and clearances grown from a quarter of their size to full size, each solve warm
@@ -41,14 +39,6 @@ FIRST_CAP = 100  # iterations of an objective-Hessian attempt (those that conver
 #: ladder goes on with IPOPT's limited-memory Hessian (n = 12 with four robots: 16 s each)
 SLOW_ITERATION_S = 2.0
 HOMOTOPY = (0.25, 0.5, 0.75, 1.0)  # obstacle sizes of the homotopy
-#: IPOPT's theta_max_fact of attempt 1b: its filter then refuses trial points whose (scaled)
-#: constraint violation exceeds this times max(1, the first iterate's), instead of 1e4 times.
-#: From a feasible guess the objective-Hessian steps of an anchored chain (order 10-12) leave
-#: the equilibrium manifold within a few iterations and never come back (generated s37:
-#: violation 4.5e3 at iteration 5); bounded, s37 converged in 37 iterations, 2.5 s, where the
-#: ladder had spent its 60 s.  Not the default: on s8 and s40 (obstacles) the bounded filter
-#: took 5-10x longer than the unbounded one
-BOUNDED_FILTER = 1.0
 
 
 class _Ladder:
@@ -215,15 +205,8 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
     # attempt then stops as diverged and the exact Hessian takes over from the same guess
     # (every objective-Hessian attempt capped at FIRST_CAP, and never above max_iter)
     cap = min(FIRST_CAP, prob.solver["max_iter"]) if hess_user == "objective" else None
-    first = L.attempt(f"{strategy}, {hess_user} Hessian", planner, x0, hess_user, max_iter=cap)
+    L.attempt(f"{strategy}, {hess_user} Hessian", planner, x0, hess_user, max_iter=cap)
 
-    # 1b. it diverged from a feasible guess: the same, with IPOPT's filter bounded to the
-    # guess's neighbourhood (see BOUNDED_FILTER)
-    if (first is not None and L.solved is None and hess_user == "objective"
-            and str(first.info.get("status", "")).startswith("diverged")
-            and L.candidates[0][0] <= 0.0):
-        L.attempt(f"{strategy}, objective Hessian, bounded filter", planner, x0, "objective",
-                  max_iter=cap, theta_max_fact=BOUNDED_FILTER)
 
     # 2. the exact Hessian from the same guess
     if hess_user == "objective":

@@ -352,7 +352,7 @@ class Planner:
                  "mu_strategy": "adaptive", "sb": "yes", "acceptable_tol": 1e-6}
         if theta_max_fact is not None:
             # IPOPT's filter refuses trial points whose (scaled) constraint violation exceeds
-            # theta_max_fact * max(1, the first iterate's): default 1e4 (see ladder, 1b)
+            # theta_max_fact * max(1, the first iterate's): default 1e4
             ipopt["theta_max_fact"] = float(theta_max_fact)
         if warm:
             # measured on c1 (5 cm goal change): mu_init 1e-4 + adaptive took 14-19
