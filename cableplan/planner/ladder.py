@@ -109,7 +109,7 @@ class _Ladder:
         return "lbfgs" if hessian == "exact" and self.exact_slow else hessian
 
     def attempt(self, strategy, planner, x0, hessian, lam=None, theta=None, max_iter=None,
-                last=False, finish=True, theta_max_fact=None):
+                last=False, finish=True):
         """One solve of the ladder, recorded; an objective-Hessian solve stops when it
         diverges (see callbacks.DIVERGED), an exact-Hessian one when it is too slow."""
         if self.remaining() <= 0 or self.solved is not None:
@@ -121,7 +121,7 @@ class _Ladder:
                            max_iter=max_iter, deadline=self.share(last), theta=theta,
                            stall=not last,
                            slow_s=SLOW_ITERATION_S if hessian == "exact" else None,
-                           diverge=hessian == "objective", theta_max_fact=theta_max_fact)
+                           diverge=hessian == "objective")
         if str(plan.info.get("status", "")).startswith("slow"):
             plan.info.setdefault("success", False)
             self._record(strategy, plan)
@@ -206,7 +206,6 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
     # (every objective-Hessian attempt capped at FIRST_CAP, and never above max_iter)
     cap = min(FIRST_CAP, prob.solver["max_iter"]) if hess_user == "objective" else None
     L.attempt(f"{strategy}, {hess_user} Hessian", planner, x0, hess_user, max_iter=cap)
-
 
     # 2. the exact Hessian from the same guess
     if hess_user == "objective":

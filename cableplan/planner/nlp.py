@@ -329,7 +329,7 @@ class Planner:
         return self._cb
 
     def solver(self, hessian: str = "objective", warm: bool = False,
-               max_iter: int | None = None, theta_max_fact: float | None = None):
+               max_iter: int | None = None):
         """The IPOPT solver with the ``hessian`` ("objective": the objective's own Hessian,
         convex, no curvature of the constraints; "exact": the Lagrangian's; "lbfgs": IPOPT's
         limited-memory approximation, for when the exact one is too slow), built once."""
@@ -337,23 +337,18 @@ class Planner:
         if hessian == "exact" and not self.problem.solver["expand"]:
             self.exact_hessian.refresh()
             hc = self.exact_hessian.compiled
-        key = (hessian, warm, max_iter, self.derivs.compiled, hc, theta_max_fact)
+        key = (hessian, warm, max_iter, self.derivs.compiled, hc)
         if key not in self._solvers:
             self._solvers[key] = self._make_solver(warm, max_iter, exact=hessian == "exact",
-                                                   lbfgs=hessian == "lbfgs",
-                                                   theta_max_fact=theta_max_fact)
+                                                   lbfgs=hessian == "lbfgs")
         return self._solvers[key]
 
     def _make_solver(self, warm: bool, max_iter: int | None = None, exact: bool = False,
-                     lbfgs: bool = False, theta_max_fact: float | None = None):
+                     lbfgs: bool = False):
         prob = self.problem
         ipopt = {"print_level": 0, "max_iter": max_iter or prob.solver["max_iter"],
                  "tol": prob.solver["tol"],
                  "mu_strategy": "adaptive", "sb": "yes", "acceptable_tol": 1e-6}
-        if theta_max_fact is not None:
-            # IPOPT's filter refuses trial points whose (scaled) constraint violation exceeds
-            # theta_max_fact * max(1, the first iterate's): default 1e4
-            ipopt["theta_max_fact"] = float(theta_max_fact)
         if warm:
             # measured on c1 (5 cm goal change): mu_init 1e-4 + adaptive took 14-19
             # iterations; mu_init 1e-6 + monotone, 24-26 (interior-point warm starts are weak)
@@ -615,7 +610,7 @@ class Planner:
     def run(self, x0: np.ndarray, start, goal, hover, T: float, hessian: str = "objective",
             lam=None, max_iter: int | None = None, deadline: float | None = None,
             theta=None, stall: bool = False, slow_s: float | None = None,
-            diverge: bool = False, theta_max_fact: float | None = None) -> Plan:
+            diverge: bool = False) -> Plan:
         """One IPOPT solve from ``x0`` (and multipliers ``lam`` = (lam_x, lam_g): a warm
         start); stops at ``deadline`` (perf_counter seconds).  Returns a Plan (no dense check
         yet) whose ``info`` has ``ipopt_success``, ``status``, ``iterations``, ... and ``x``,
@@ -623,10 +618,8 @@ class Planner:
         stalls (see callbacks.Progress), for the ladder's attempts before its last; ``slow_s``:
         stop after two iterations averaging more than this many seconds (status "slow");
         ``diverge``: stop when the iterates leave the feasible region far behind (status
-        "diverged", see callbacks.DIVERGED); ``theta_max_fact``: IPOPT's bound on the
-        filter's constraint violation, relative to the first iterate's (default 1e4)."""
-        solver = self.solver(hessian, warm=lam is not None, max_iter=max_iter,
-                             theta_max_fact=theta_max_fact)
+        "diverged", see callbacks.DIVERGED)."""
+        solver = self.solver(hessian, warm=lam is not None, max_iter=max_iter)
         p_all = self.parameters(start, goal, hover, T, theta)
         args = dict(x0=x0, p=p_all, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
         if lam is not None:
