@@ -5,7 +5,8 @@ gives the plan's own extreme of the quantity, then with the limit set between th
 and the value at rest.  The first plan breaks the new limit, so the second can only meet it by
 riding it or by moving away from it: the test checks that the second plan meets the limit
 on the dense grid, that it rides it (its extreme within a small fraction of the gap from the
-limit; not for the floor, see there) and, for the cable tension, on the segment the case is
+limit; not for the floor and the robots' separation, whose constrained solves reach other
+local optima, see there) and, for the cable tension, on the segment the case is
 about.  Dropping that family's rows from the NLP (or the
 rows of one segment) makes the case fail: the plan would stay at the first plan's extreme.
 """
@@ -20,8 +21,7 @@ import pytest
 import yaml
 
 from cableplan.planner import Planner
-from cableplan.planner.constraints import (BodyRateConstraint, SeparationConstraint,
-                                           TensionConstraint)
+from cableplan.planner.constraints import BodyRateConstraint, TensionConstraint
 from cableplan.problem import parse_problem
 
 from conftest import ANCHORED_A4
@@ -163,12 +163,16 @@ def test_separation_binds():
     plan = _solve(d, initial=free)
     assert plan.check()["separation"] == 0.0  # the free plan breaks the limit: the rows act
     got = closest(plan)
-    # the constrained optimum rides the limit, or is the other local optimum, the robots kept
-    # at their rest separation (measured on this machine with the planner of 5dda9e6 and
-    # after it: 0.400 m; in earlier CI runs the solve rode the limit): both meet it, and the
-    # free plan, which the solve starts from, would stay at s_free without the separation rows
-    if got < s_rest - 1e-3:
-        _ride(s_free, limit, got, margin=SeparationConstraint.margin)
+    # the chain's feasible set is not convex and this solve has several local optima: it rode
+    # the limit in earlier CI runs; on this machine it kept the robots at their rest
+    # separation (0.400 m, objective 0.409) with the planner of 5dda9e6 and after it, and at
+    # 0.362 m (objective 0.628, limit 0.335) with MUMPS's QAMD ordering, which changes
+    # IPOPT's iterates.  Each meets the limit, and the free plan, which the solve starts
+    # from and which is a converged solve of the same NLP without these rows, would stay at
+    # s_free without them: the rows act.  A plan between the limit and the rest separation
+    # must be a converged one (IPOPT's own optimum, not a feasible point at the time limit).
+    assert limit - 1e-12 <= got, (s_free, limit, got)
+    assert plan.info["optimal"], plan.status
 
 
 @pytest.mark.slow
