@@ -90,6 +90,27 @@ def test_same_seed_same_path(blocked):
     np.testing.assert_array_equal(again["path"], res["path"])
 
 
+def test_the_path_does_not_depend_on_the_load(blocked, monkeypatch):
+    """Every state check 1.5 ms slower (a loaded machine: 2-3x the idle time here): the
+    searches' budgets count states checked, not seconds, so the path is the same bit for bit.
+    With the former time limits (RRT-Connect 5 s, simplification 1 s per try) the slower
+    simplification stopped hundreds of checks earlier and returned another path."""
+    import time as _time
+    prob, R0, R1, res = blocked
+    valid = RestChecker.valid
+
+    def slow(self, R):
+        if np.asarray(R, float).tobytes() not in self._decided:
+            _time.sleep(1.5e-3)
+        return valid(self, R)
+
+    monkeypatch.setattr(RestChecker, "valid", slow)
+    again = frontend.search(prob, R0, R1, time_limit=10.0, seed=0)
+    assert not again["stopped_by_time"] and not res["stopped_by_time"]
+    assert again["checks"] == res["checks"]
+    np.testing.assert_array_equal(again["path"], res["path"])
+
+
 def test_smoothing_keeps_the_ends_and_shortens(blocked):
     _, R0, R1, res = blocked
     sm = frontend.smooth_path(res["path"], 0.2)

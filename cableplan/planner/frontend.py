@@ -21,8 +21,9 @@ so does this one:
 
 The TRIES tries run in forked child processes, as many at once as this process has cores,
 each with a fixed seed, so the result does not depend on what ran before in the same process
-(OMPL's random generator can be seeded only once per process) nor on which try finishes
-first; without ``fork`` they run one after another in-process.  OMPL is an optional dependency
+(OMPL's random generator can be seeded only once per process), on which try finishes
+first, nor on the machine's load (each try's budget is a number of states checked, see
+CHECK_S); without ``fork`` they run one after another in-process.  OMPL is an optional dependency
 (``pip install ompl``); without it the front end reports itself unavailable.
 """
 from __future__ import annotations
@@ -46,6 +47,14 @@ log = logging.getLogger("cableplan")
 #: early once one path is as short as any can be (measured on generated problems: half of
 #: them, each try 1-3 s of statics checks)
 TRIES = 3
+#: the searches' budgets are work, not time: states checked, at CHECK_S seconds each (about
+#: one statics solve and its limits on the 2-core benchmark machine), so a problem gets the
+#: same path on a loaded machine as on an idle one (with time limits alone, OMPL's
+#: simplification stopped at 1 s after 1,000-1,300 checks here, earlier under load, and the
+#: path, hence the plan, depended on the load).  Time limits of SAFETY x the budgets' nominal
+#: time remain as a backstop; a search stopped by one says so (``stopped_by_time``).
+CHECK_S = 1e-3
+SAFETY = 4.0
 RESOLUTION = 0.025  # m of robot motion between the states checked along a motion (the
 # smoothed path is checked again every centimetre)
 
@@ -172,18 +181,38 @@ class _Search:
         self.planner = f"RRTConnect ({kind} space, {dim}-D)"
         self.bound = _bound(R0, R1)
         self.tries = 0
+        self.stopped_by_time = False
+
+    def budget(self, seconds: float):
+        """An OMPL termination condition: ``seconds / CHECK_S`` more states checked (at least
+        200), or SAFETY x ``seconds`` of wall time, whichever comes first."""
+        from ompl import base as ob
+        chk = self.checker
+        stop_at = chk.calls + max(int(round(seconds / CHECK_S)), 200)
+        t_end = time.perf_counter() + SAFETY * seconds
+
+        def done() -> bool:
+            if chk.calls >= stop_at:
+                return True
+            if time.perf_counter() >= t_end:
+                self.stopped_by_time = True
+                return True
+            return False
+
+        self._done = done  # kept alive while OMPL holds the condition
+        return ob.PlannerTerminationCondition(done)
 
     def attempt(self, time_limit: float, simplify_s: float):
-        """(length, path) of one RRT-Connect try (``time_limit`` s), simplified by OMPL (for
-        at most ``simplify_s`` s) and pulled taut, or None."""
+        """(length, path) of one RRT-Connect try (a budget of ``time_limit`` s of checks, see
+        CHECK_S), simplified by OMPL (``simplify_s`` s of checks) and pulled taut, or None."""
         ssu = self.ssu
         if self.tries:
             ssu.clear()  # another tree from the same (seeded) random stream
         self.tries += 1
-        solved = ssu.solve(float(max(time_limit, 0.2)))
+        solved = ssu.solve(self.budget(max(time_limit, 0.2)))
         if not (bool(solved) and ssu.haveExactSolutionPath()):
             return None
-        ssu.simplifySolution(simplify_s)
+        ssu.simplifySolution(self.budget(simplify_s))
         p = ssu.getSolutionPath()
         dim = self.dim
         qs = [[p.getState(i)[j] for j in range(dim)] for i in range(p.getStateCount())]
@@ -224,11 +253,11 @@ def _search_inprocess(problem, R0, R1, time_limit, seed, scale, kind="formation"
     sr = _Search(problem, R0, R1, int(seed) + 1, scale, kind, planner)
     found = {}
     for k in range(TRIES):
-        left = time_limit - (time.perf_counter() - t0)
-        found[k] = sr.attempt(left / (TRIES - k), _simplify_s(time_limit))
+        found[k] = sr.attempt(_try_s(time_limit), _simplify_s(time_limit))
         if _at_bound(found[k], sr.bound):
             break  # as short as any path can be: another try could only tie
     res = _result(sr.planner, sr.bound, found, time.perf_counter() - t0, sr.checker.calls)
+    res["stopped_by_time"] = sr.stopped_by_time
     del sr
     return res
 
@@ -238,8 +267,17 @@ def _try_seed(seed: int, k: int) -> int:
     return int(seed) + 1 + 1000 * k
 
 
+def _try_s(time_limit: float) -> float:
+    """A try's RRT-Connect budget (s of checks): the same whatever the cores, so the tries'
+    paths do not depend on the machine (in parallel on two cores, the tries take about
+    ``time_limit`` in all, as before the budgets were work)."""
+    return 0.5 * time_limit
+
+
 def _simplify_s(time_limit: float) -> float:
-    return min(1.0, 0.25 * time_limit)
+    """The simplification's budget (s of checks): measured, it converges within 700-1,300
+    checks on the generated suite's obstacle problems."""
+    return min(2.0, 0.4 * time_limit)
 
 
 def _child_try(conn, args, k, time_limit, simplify_s):
@@ -247,9 +285,10 @@ def _child_try(conn, args, k, time_limit, simplify_s):
     try:
         problem, R0, R1, seed, scale, kind = args
         sr = _Search(problem, R0, R1, _try_seed(seed, k), scale, kind)
-        conn.send(("ok", sr.attempt(time_limit, simplify_s), sr.checker.calls, sr.planner))
+        conn.send(("ok", sr.attempt(time_limit, simplify_s), sr.checker.calls, sr.planner,
+                   sr.stopped_by_time))
     except Exception as exc:  # report, never hang the parent
-        conn.send(("error", str(exc), 0, "RRTConnect"))
+        conn.send(("error", str(exc), 0, "RRTConnect", False))
     finally:
         conn.close()
 
@@ -272,7 +311,7 @@ def _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind):
     search would give it on ``workers()`` cores."""
     t0 = time.perf_counter()
     nw = workers()
-    per_try = time_limit / int(np.ceil(TRIES / nw))
+    per_try = _try_s(time_limit)
     args = (problem, R0, R1, seed, scale, kind)
     bound = _bound(R0, R1)
     running, found, checks = {}, {}, 0
@@ -286,7 +325,7 @@ def _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind):
                 return True
         return True
 
-    planner, error = None, None
+    planner, error, by_time = None, None, False
     while True:
         while len(running) < nw and nxt < TRIES:
             a, b = ctx.Pipe(duplex=False)
@@ -298,16 +337,19 @@ def _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind):
             nxt += 1
         if not running or settled():
             break
-        left = time_limit + 30.0 - (time.perf_counter() - t0)
+        rounds = int(np.ceil(TRIES / nw))
+        left = rounds * SAFETY * (per_try + _simplify_s(time_limit)) + 30.0 - \
+            (time.perf_counter() - t0)
         ready = mp.connection.wait(list(running), timeout=max(left, 0.0))
         if not ready:
             break  # a try hung: the others' results stand
         for a in ready:
             k, proc = running.pop(a)
             try:
-                status, value, n, planner = a.recv()
+                status, value, n, planner, timed = a.recv()
             except EOFError:
-                status, value, n = "error", "the search process died", 0
+                status, value, n, timed = "error", "the search process died", 0, False
+            by_time = by_time or timed
             proc.join(5.0)
             checks += n
             if status == "ok":
@@ -321,6 +363,7 @@ def _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind):
                   time.perf_counter() - t0, checks)
     if res["path"] is None and error is not None:
         res["status"] = f"error: {error}"
+    res["stopped_by_time"] = by_time
     return res
 
 
@@ -365,7 +408,10 @@ def search(problem, R0, R1, time_limit: float = 5.0, seed: int = 0,
 
     ``kind``: the search space (see :class:`_Space`: ``formation`` 4-D, ``robots`` 3 nR-D).
     ``scale`` scales the margins of :class:`RestChecker`.  Returns a :class:`SearchResult`;
-    ``path`` is None when OMPL is missing or no path was found in ``time_limit`` s.
+    ``path`` is None when OMPL is missing or no path was found.  ``time_limit`` sets the
+    budgets of work (see CHECK_S: a try's RRT-Connect half of it, its simplification 0.4 of
+    it, at most 2 s), not a wall-clock limit: the result does not depend on the load unless a
+    backstop time limit stopped a try (``stopped_by_time``).
     """
     if not available():
         return SearchResult(path=None, status="unavailable (pip install ompl)", time_s=0.0,

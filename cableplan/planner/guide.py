@@ -109,6 +109,8 @@ class Guide:
             res = frontend.search(self.problem, self.R0, self.R1, time_limit=time_limit,
                                   seed=seed, scale=1.0, kind="robots")
         note = f"{res['status']} by {res.get('planner')} ({res.get('checks', 0)} states checked)"
+        if res.get("stopped_by_time"):
+            note += "; a try stopped at its backstop time limit (the path may depend on the load)"
         path = res["path"]
         if path is not None:
             # round the corners, as much as the limits allow (the rounded path is checked)
