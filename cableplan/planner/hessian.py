@@ -28,7 +28,7 @@ import casadi as ca
 import numpy as np
 
 from ..compiled import compile_functions
-from .objective import FORMATION_LENGTH
+from .objective import FORMATION_LENGTH, taylor_jacobian
 
 __all__ = ["ExactHessian"]
 
@@ -166,7 +166,7 @@ class ExactHessian:
         Hs = hk.map(N)(Ytau, ca.repmat(s, 1, N), ca.repmat(yawp, 1, N), ca.repmat(TP, 1, N),
                        LAM, ca.repmat(a, 1, N), ca.repmat(b, 1, N), ref,
                        ca.repmat(pl.hover, 1, N))  # (ny, ny N)
-        JY = _constant_jacobian(Ytau, X, P)
+        JY = taylor_jacobian(Ytau, X, P)
         blocks = ca.diagcat(*ca.horzsplit(Hs, ny))
         H = ca.mtimes([JY.T, blocks, JY])
         fq = pl._f_quad
@@ -174,9 +174,3 @@ class ExactHessian:
             H = H + lam_f * ca.hessian(fq, X)[0]
         return ca.Function("nlp_hess_l", [X, pp, lam_f, lam_g], [ca.triu(H)],
                            ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
-
-
-def _constant_jacobian(Ytau, X, P) -> ca.DM:
-    """d vec(Ytau) / dX: constant (the instants' Taylor coefficients are linear in X)."""
-    J = ca.Function("JY", [X, P], [ca.jacobian(ca.vec(Ytau), X)])
-    return ca.sparsify(J(np.zeros(X.numel()), np.zeros(P.numel())))

@@ -5,9 +5,16 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-__all__ = ["objective_hessian", "formation_ref", "FORMATION_LENGTH"]
+__all__ = ["objective_hessian", "formation_ref", "taylor_jacobian", "FORMATION_LENGTH"]
 
 FORMATION_LENGTH = 0.05  # m: a formation deviation of this size costs objective.formation
+
+
+def taylor_jacobian(Ytau, X, P) -> ca.DM:
+    """d vec(Ytau) / dX, sparse: constant, because the instants' Taylor coefficients Ytau
+    are linear in the decision variables X (P: the NLP's parameters Ytau is built from)."""
+    J = ca.Function("JY", [X, P], [ca.jacobian(ca.vec(Ytau), X)])
+    return ca.sparsify(J(np.zeros(X.numel()), np.zeros(P.numel())))
 
 
 def objective_hessian(planner):
@@ -29,8 +36,7 @@ def objective_hessian(planner):
     M = AtA(Ytau, ca.repmat(s, 1, planner.N), ca.repmat(yawp, 1, planner.N),
             ca.repmat(TP, 1, planner.N))  # (ny, ny N)
     ny = ytau.numel()
-    JY = ca.jacobian(ca.vec(Ytau), X)  # constant and sparse: y is linear in X
-    JY = ca.Function("JY", [X, planner.nlp["p"]], [JY])(0, 0)
+    JY = taylor_jacobian(Ytau, X, planner.nlp["p"])
     blocks = ca.diagcat(*ca.horzsplit(M, ny))
     H_gn = ca.mtimes([JY.T, blocks, JY]) / FORMATION_LENGTH ** 2
     return ca.hessian(f0, X)[0] + 2 * planner._form_weight * H_gn
