@@ -37,6 +37,11 @@ log = logging.getLogger("cableplan")
 log.addHandler(logging.NullHandler())
 
 PATH_WEIGHT = 1.0e4  # weight of mean squared path error (m^-2), relative to a unit snap term
+#: IPOPT's linear-solver options of the fixed-duration solves: MUMPS's QAMD ordering, made
+#: for quasi-dense rows; the KKT systems here have few variables and many rows that each
+#: depend on all of them (s91: 54 variables, 1360 rows).  Measured per iteration against
+#: MUMPS's automatic choice: scripts/bench_linear_solver.py, results/linear_solver.md
+LINEAR_SOLVER = {"mumps_pivot_order": 6}
 
 
 def resolve_segments(problem) -> tuple[int, int]:
@@ -349,12 +354,7 @@ class Planner:
         ipopt = {"print_level": 0, "max_iter": max_iter or prob.solver["max_iter"],
                  "tol": prob.solver["tol"],
                  "mu_strategy": "adaptive", "sb": "yes", "acceptable_tol": 1e-6,
-                 # MUMPS's QAMD ordering, made for quasi-dense rows: the KKT systems here
-                 # have few variables and many rows that each depend on all of them (s91:
-                 # 54 variables, 1360 rows); measured per iteration on generated problems,
-                 # exact Hessian s91 665 -> 210 ms, objective Hessian s91 93 -> 50 ms,
-                 # s8 51 -> 31 ms, s5 75 -> 45 ms, the others within 10 %
-                 "mumps_pivot_order": 6}
+                 **LINEAR_SOLVER}
         if warm:
             # measured on c1 (5 cm goal change): mu_init 1e-4 + adaptive took 14-19
             # iterations; mu_init 1e-6 + monotone, 24-26 (interior-point warm starts are weak)
