@@ -307,8 +307,8 @@ def _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind):
 
     The result is the one the tries would give one after another: the shortest path, ties
     to the earliest try; once a try reaches the bound and every earlier try has finished,
-    the later ones are stopped (they could only tie).  Each try gets the time a sequential
-    search would give it on ``workers()`` cores."""
+    the later ones are stopped (they could only tie).  Each try gets the same budget of
+    states checked (:func:`_try_s`, :func:`_simplify_s`) whatever the number of cores."""
     t0 = time.perf_counter()
     nw = workers()
     per_try = _try_s(time_limit)
