@@ -326,6 +326,9 @@ def _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind):
         return True
 
     planner, error, by_time = None, None, False
+    # a hung try is given up after the backstop time of every round of tries, and 30 s more
+    wait_until = t0 + int(np.ceil(TRIES / nw)) * SAFETY * (per_try + _simplify_s(time_limit)) \
+        + 30.0
     while True:
         while len(running) < nw and nxt < TRIES:
             a, b = ctx.Pipe(duplex=False)
@@ -337,10 +340,8 @@ def _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind):
             nxt += 1
         if not running or settled():
             break
-        rounds = int(np.ceil(TRIES / nw))
-        left = rounds * SAFETY * (per_try + _simplify_s(time_limit)) + 30.0 - \
-            (time.perf_counter() - t0)
-        ready = mp.connection.wait(list(running), timeout=max(left, 0.0))
+        ready = mp.connection.wait(list(running),
+                                   timeout=max(wait_until - time.perf_counter(), 0.0))
         if not ready:
             break  # a try hung: the others' results stand
         for a in ready:
