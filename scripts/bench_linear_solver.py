@@ -26,6 +26,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "scripts"))
 
 SEEDS = (1, 5, 6, 8, 24, 33, 40, 37, 27, 21, 91, 7, 65, 30)
 ORDERINGS = {"automatic": {}, "QAMD": {"mumps_pivot_order": 6}}
@@ -34,21 +35,13 @@ ORDERINGS = {"automatic": {}, "QAMD": {"mumps_pivot_order": 6}}
 def per_iteration(path: str, hessian: str, options: dict, iterations: int):
     """(median s per iteration over 3 runs, iterations of a run) for one problem file."""
     import cableplan.planner.nlp as nlp
-    from cableplan.planner.guide import Guide
+    from bench_obstacle_rows import first_guess
     from cableplan.problem import load_problem
     nlp.LINEAR_SOLVER = dict(options)
     prob = load_problem(path)
     prob.solver["compile"] = "auto"
     pl = nlp.Planner(prob)
-    start, goal, hover = pl._boundaries(None, None)
-    T = prob.duration
-    g = pl.guide
-    if g is None:
-        g = Guide(prob, start, goal)
-        g.primary = g.motion("straight")
-    C0, _, _ = g.guess(g.primary, pl.basis, pl.K, T, pl.N)
-    pl.set_scale(C0, start, goal, T)
-    x0 = pl._pack(C0, T)
+    start, goal, hover, T, x0, _ = first_guess(pl)
     pl.solver(hessian, max_iter=iterations)
     ts, its = [], 0
     for _ in range(3):

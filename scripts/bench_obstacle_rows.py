@@ -38,6 +38,23 @@ def _plain_soft_max(v):
     return ca.log(ca.sum1(ca.exp(O.BETA * v))) / O.BETA - np.log(v.numel()) / O.BETA
 
 
+def first_guess(pl):
+    """(start, goal, hover, T, x0, how): the boundaries and the initial point of the ladder's
+    first attempt, built as planner/ladder.py solve_cold builds them (its scale set)."""
+    start, goal, hover = pl._boundaries(None, None)
+    T = pl.problem.duration
+    guide = pl.guide
+    if guide is None:
+        from cableplan.planner.guide import Guide
+        guide = Guide(pl.problem, start, goal)
+        guide.primary = guide.motion("straight")
+        if guide.blocked and pl.problem.solver["init"] != "straight":
+            guide.primary = guide.motion("detour") or guide.primary
+    C0, _, how = guide.guess(guide.primary, pl.basis, pl.K, T, pl.N)
+    pl.set_scale(C0, start, goal, T)
+    return start, goal, hover, T, pl._pack(C0, T), how
+
+
 def child(seed: int, form: str) -> dict:
     from cableplan.generator import generate_problem
     from cableplan.planner import Planner
@@ -48,18 +65,7 @@ def child(seed: int, form: str) -> dict:
     d = generate_problem(seed, "suite").problem
     d.setdefault("solver", {})["compile"] = False
     pl = Planner(parse_problem(d))
-    start, goal, hover = pl._boundaries(None, None)
-    T = pl.problem.duration
-    guide = pl.guide
-    if guide is None:  # as the ladder builds it (planner/ladder.py solve_cold)
-        from cableplan.planner.guide import Guide
-        guide = Guide(pl.problem, start, goal)
-        guide.primary = guide.motion("straight")
-        if guide.blocked and pl.problem.solver["init"] != "straight":
-            guide.primary = guide.motion("detour") or guide.primary
-    C0, _, how = guide.guess(guide.primary, pl.basis, pl.K, T, pl.N)
-    pl.set_scale(C0, start, goal, T)
-    x0 = pl._pack(C0, T)
+    start, goal, hover, T, x0, how = first_guess(pl)
     t = time.perf_counter()
     plan = pl.run(x0, start, goal, hover, T, "objective", max_iter=100, stall=True,
                   diverge=True)
