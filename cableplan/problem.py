@@ -358,7 +358,8 @@ def parse_problem(data: dict, source: str | None = None) -> Problem:
     objective = {k: _num(o.get(k, d), f"objective.{k}", lo=0.0) for k, d in defaults}
     s = data.get("solver") or {}
     _keys(s, "solver", ("segments", "degree", "samples", "max_iter", "init", "dense_factor",
-                        "tol", "hessian", "expand", "compile", "time_limit", "stationary"))
+                        "tol", "hessian", "expand", "compile", "time_limit", "stationary",
+                        "screen_rows"))
     deg = s.get("degree", "auto")
     if deg != "auto":
         deg = _int(deg, "solver.degree", lo=flatmap.order + 1)
@@ -378,11 +379,14 @@ def parse_problem(data: dict, source: str | None = None) -> Problem:
               "compile": s.get("compile", "auto"),
               "time_limit": _num(s.get("time_limit", 120.0), "solver.time_limit", lo=0,
                                  lo_open=True),
-              "stationary": _num(s.get("stationary", 1e-3), "solver.stationary", lo=0)}
+              "stationary": _num(s.get("stationary", 1e-3), "solver.stationary", lo=0),
+              "screen_rows": s.get("screen_rows", False)}
     if solver["hessian"] not in ("objective", "exact"):
         raise ProblemError("solver.hessian", "objective or exact", solver["hessian"])
     if not isinstance(solver["expand"], bool):
         raise ProblemError("solver.expand", "true or false", solver["expand"])
+    if not isinstance(solver["screen_rows"], bool):
+        raise ProblemError("solver.screen_rows", "true or false", solver["screen_rows"])
     if not (isinstance(solver["compile"], bool) or solver["compile"] == "auto"):
         raise ProblemError("solver.compile", "auto, true or false", solver["compile"])
     prob = Problem(

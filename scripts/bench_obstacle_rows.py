@@ -39,20 +39,25 @@ def _plain_soft_max(v):
 
 
 def first_guess(pl):
-    """(start, goal, hover, T, x0, how): the boundaries and the initial point of the ladder's
-    first attempt, built as planner/ladder.py solve_cold builds them (its scale set)."""
+    """(start, goal, hover, T, x0, strategy): the boundaries and the initial point of the
+    ladder's first attempt (planner/ladder.py primary_guess; the planner's scale set)."""
+    from cableplan.planner.ladder import primary_guess
     start, goal, hover = pl._boundaries(None, None)
     T = pl.problem.duration
-    guide = pl.guide
-    if guide is None:
-        from cableplan.planner.guide import Guide
-        guide = Guide(pl.problem, start, goal)
-        guide.primary = guide.motion("straight")
-        if guide.blocked and pl.problem.solver["init"] != "straight":
-            guide.primary = guide.motion("detour") or guide.primary
-    C0, _, how = guide.guess(guide.primary, pl.basis, pl.K, T, pl.N)
-    pl.set_scale(C0, start, goal, T)
-    return start, goal, hover, T, pl._pack(C0, T), how
+    _, _, strategy, C0 = primary_guess(pl, start, goal, T)
+    return start, goal, hover, T, pl._pack(C0, T), strategy
+
+
+def obstacle_seeds(n: int):
+    """The seeds below ``n`` whose generated suite problem has an obstacle."""
+    from cableplan.generator import GenerationError, generate_problem
+    for seed in range(n):
+        try:
+            g = generate_problem(seed, "suite")
+        except GenerationError:
+            continue
+        if g.certificate.obstacles:
+            yield seed
 
 
 def child(seed: int, form: str) -> dict:
@@ -85,15 +90,8 @@ def main(argv=None) -> int:
         print("RESULT" + json.dumps(child(int(a.child[0]), a.child[1])), flush=True)
         return 0
     from bench_robustness import _commit
-    from cableplan.generator import GenerationError, generate_problem
     rows = []
-    for seed in range(a.seeds):
-        try:
-            g = generate_problem(seed, "suite")
-        except GenerationError:
-            continue
-        if not g.certificate.obstacles:
-            continue
+    for seed in obstacle_seeds(a.seeds):
         pair = {}
         for form in ("plain", "shifted"):
             r = subprocess.run([sys.executable, __file__, "--child", str(seed), form],

@@ -115,9 +115,13 @@ def summary_dict(plan, exports: dict | None = None) -> dict:
 
 def _attempt(a: dict) -> dict:
     """One entry of summary.json's ``attempts``: strategy, status, iterations, time_s (and
-    the dense check's violation score and binding limit when known); no NaN."""
+    the dense check's violation score and binding limit when known, the screened solves with
+    ``solver.screen_rows``); no NaN."""
     out = {"strategy": str(a.get("strategy")), "status": str(a.get("status")),
            "iterations": int(a.get("iterations", 0)), "time_s": float(a.get("time_s", 0.0))}
+    if a.get("screening"):
+        out["screening"] = [{"rows": int(r["rows"]), "iterations": int(r["iterations"]),
+                             "status": str(r["status"])} for r in a["screening"]]
     for k in ("violation", "binding", "duration_s"):
         v = a.get(k)
         if v is not None and not (isinstance(v, float) and not np.isfinite(v)):

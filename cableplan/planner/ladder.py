@@ -32,7 +32,7 @@ import numpy as np
 from ..plan import Plan, dense_check
 from .guide import Guide, violation_score
 
-__all__ = ["solve_cold", "HOMOTOPY"]
+__all__ = ["solve_cold", "primary_guess", "HOMOTOPY"]
 
 FIRST_CAP = 100  # iterations of an objective-Hessian attempt (those that converge: mostly 5-60)
 #: an exact-Hessian attempt whose iterations average more than this (s) is stopped and the
@@ -83,6 +83,8 @@ class _Ladder:
             "time_s": float(plan.info.get("solve_time_s", 0.0) if time_s is None else time_s),
             "violation": None if not np.isfinite(score) else float(score),
             "binding": plan.info["check"].get("binding")})
+        if plan.info.get("screening"):
+            self.attempts[-1]["screening"] = plan.info["screening"]
         self.candidates.append((score, plan, strategy))
         if plan.info.get("success") and self.solved is None:
             self.solved = plan
@@ -121,7 +123,8 @@ class _Ladder:
                            max_iter=max_iter, deadline=self.share(last), theta=theta,
                            stall=not last,
                            slow_s=SLOW_ITERATION_S if hessian == "exact" else None,
-                           diverge=hessian == "objective")
+                           diverge=hessian == "objective",
+                           screen=hessian == "objective" and self.problem.solver["screen_rows"])
         if str(plan.info.get("status", "")).startswith("slow"):
             plan.info.setdefault("success", False)
             self._record(strategy, plan)
@@ -170,10 +173,14 @@ def _motion_strategy(motion) -> str:
             else "quasi-static, straight")
 
 
-def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
-    """Run the ladder for one fixed-duration problem; returns the final Plan (see module)."""
+def primary_guess(planner, start, goal, T, initial=None):
+    """The ladder's first initial point: (guide, motion, strategy, C0).
+
+    ``guide``: the planner's own (when built for this start and goal) or a new one, None for
+    path and waypoint problems and a free goal; ``motion``: the quasi-static motion the guess
+    follows (None for ``initial``, the minimum-snap guess); ``C0``: the output splines'
+    control points.  Sets the planner's snap scale from C0 (see Planner.set_scale)."""
     prob = planner.problem
-    L = _Ladder(planner, start, goal, hover, T, refine, before)
     own = planner.guide is not None and _same(start, planner.guide.start) and \
         _same(goal, planner.guide.goal)
     guide = planner.guide if own else None
@@ -182,9 +189,6 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
         guide.primary = guide.motion("straight")
         if guide.blocked and prob.solver["init"] != "straight":
             guide.primary = guide.motion("detour") or guide.primary
-    hess_user = prob.solver["hessian"]
-
-    # 1. the primary guess
     motion = None
     if initial is not None:
         strategy, C0 = "initial plan", _on_basis(initial, planner, start, goal)
@@ -196,6 +200,17 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
         C0, _, how = guide.guess(motion, planner.basis, planner.K, T, planner.N)
         strategy = f"{_motion_strategy(motion)} ({how})"
     planner.set_scale(C0, start, goal, T)
+    return guide, motion, strategy, C0
+
+
+def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
+    """Run the ladder for one fixed-duration problem; returns the final Plan (see module)."""
+    prob = planner.problem
+    L = _Ladder(planner, start, goal, hover, T, refine, before)
+    hess_user = prob.solver["hessian"]
+
+    # 1. the primary guess
+    guide, motion, strategy, C0 = primary_guess(planner, start, goal, T, initial)
     L.note_guess(strategy, planner, C0)
     x0 = planner._pack(C0, T)
     # the objective's Hessian first (no second derivatives of the flatness map: each

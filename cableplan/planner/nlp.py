@@ -42,6 +42,18 @@ PATH_WEIGHT = 1.0e4  # weight of mean squared path error (m^-2), relative to a u
 #: depend on all of them (s91: 54 variables, 1360 rows).  Measured per iteration against
 #: MUMPS's automatic choice: scripts/bench_linear_solver.py, results/linear_solver.md
 LINEAR_SOLVER = {"mumps_pivot_order": 6}
+#: row screening of the objective-Hessian solves (``solver.screen_rows``, off by default; see
+#: Planner.run and results/row_screening.md): rows of these families
+#: (distances, m) farther than SCREEN_KEEP_M from their bound at the initial point are left
+#: out of the NLP; after the solve, every left-out row closer than SCREEN_ADD_M to its bound
+#: goes back in and the solve is repeated from its point, up to SCREEN_ROUNDS screened solves,
+#: then one with every row.  IPOPT's cost per iteration is mostly MUMPS's factorization, which
+#: grows with the rows (generated problems with obstacles: 3000-10000 rows, most of them
+#: obstacle and floor distances of points far from any obstacle or the floor)
+SCREEN_FAMILIES = ("collision", "floor")
+SCREEN_KEEP_M = 0.15
+SCREEN_ADD_M = 0.02
+SCREEN_ROUNDS = 3
 
 
 def resolve_segments(problem) -> tuple[int, int]:
@@ -133,6 +145,7 @@ class Planner:
         self._cb = None
         self._solvers = {}
         self._exact_h = None
+        self._H_obj = None  # the objective Hessian's upper triangle (MX), built once
         self._build()
 
     def _prepare_guide(self):
@@ -296,6 +309,10 @@ class Planner:
         self.Ytau_fun = ca.Function("Ytau", [X, pp], [Ytau])
         self.C_fun = ca.Function("C", [X, P], [ca.horzcat(*[C[q] for q in self.outputs])])
         self.instant_rows = (np.array(lb), np.array(ub))
+        # the rows row screening may leave out (see SCREEN_FAMILIES), in g's order
+        self.screenable = np.concatenate([
+            np.tile([f in SCREEN_FAMILIES for f in self.row_family], N),
+            np.zeros(3 * len(gw), bool)]).astype(bool)
         self.lbx = -np.inf * np.ones(nx)
         self.ubx = np.inf * np.ones(nx)
         # with the objective-only Hessian, a first attempt capped at 100 iterations; the
@@ -314,6 +331,7 @@ class Planner:
         pp = self.nlp["p"]
         self.jac_g = ca.Function("nlp_jac_g", [X, pp], [self.derivs.g, self.derivs.jac],
                                  ["x", "p"], ["g", "jac_g_x"])
+        self.g_fun = ca.Function("nlp_g", [X, pp], [self.derivs.g])
         self._solvers = {}
         self._sqp = None
 
@@ -322,35 +340,45 @@ class Planner:
         if self.derivs.library_ready():
             self._setup_derivatives(True)
 
-    def _callback(self):
-        # one callback shared by every solver: IPOPT keeps only a reference, and a freed
-        # callback stops the solver that used it at iteration 0 (User_Requested_Stop)
+    def _callback(self, rows=None):
+        # one callback shared by every solver (one per row subset of the screened ones):
+        # IPOPT keeps only a reference, and a freed callback stops the solver that used it at
+        # iteration 0 (User_Requested_Stop)
+        key = None if rows is None else _rows_key(rows)
         if self._cb is None:
-            self._cb = Progress(self.nx, self.ng, self.nlp["p"].numel(), self.lbg, self.ubg,
-                                verbose=self.progress)
+            self._cb = {}
+        if key not in self._cb:
+            lbg, ubg = (self.lbg, self.ubg) if rows is None else (self.lbg[rows], self.ubg[rows])
+            cb = Progress(self.nx, lbg.size, self.nlp["p"].numel(), lbg, ubg,
+                          verbose=self.progress)
             rel = self.problem.solver["stationary"]
-            self._cb.stationary_rel = rel
-            self._cb.stop_when_stationary = rel > 0  # 0: IPOPT's own tolerance only
-        return self._cb
+            cb.stationary_rel = rel
+            cb.stop_when_stationary = rel > 0  # 0: IPOPT's own tolerance only
+            self._cb[key] = cb
+        return self._cb[key]
 
     def solver(self, hessian: str = "objective", warm: bool = False,
-               max_iter: int | None = None):
+               max_iter: int | None = None, rows=None):
         """The IPOPT solver with the ``hessian`` ("objective": the objective's own Hessian,
         convex, no curvature of the constraints; "exact": the Lagrangian's; "lbfgs": IPOPT's
-        limited-memory approximation, for when the exact one is too slow), built once."""
+        limited-memory approximation, for when the exact one is too slow), built once.
+        ``rows``: the indices of the rows of g to keep (row screening; not with "exact")."""
         hc = None
         if hessian == "exact" and not self.problem.solver["expand"]:
             self.exact_hessian.refresh()
             hc = self.exact_hessian.compiled
-        key = (hessian, warm, max_iter, self.derivs.compiled, hc)
+        key = (hessian, warm, max_iter, self.derivs.compiled, hc,
+               None if rows is None else _rows_key(rows))
         if key not in self._solvers:
             self._solvers[key] = self._make_solver(warm, max_iter, exact=hessian == "exact",
-                                                   lbfgs=hessian == "lbfgs")
+                                                   lbfgs=hessian == "lbfgs", rows=rows)
         return self._solvers[key]
 
     def _make_solver(self, warm: bool, max_iter: int | None = None, exact: bool = False,
-                     lbfgs: bool = False):
+                     lbfgs: bool = False, rows=None):
         prob = self.problem
+        if rows is not None and exact:
+            raise ValueError("row screening is for the objective or limited-memory Hessian")
         ipopt = {"print_level": 0, "max_iter": max_iter or prob.solver["max_iter"],
                  "tol": prob.solver["tol"],
                  "mu_strategy": "adaptive", "sb": "yes", "acceptable_tol": 1e-6,
@@ -361,12 +389,21 @@ class Planner:
             ipopt.update({"warm_start_init_point": "yes", "mu_init": 1e-4,
                           "warm_start_bound_push": 1e-6, "warm_start_mult_bound_push": 1e-6})
         opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False}
+        nlp = self.nlp
+        X, Pp = self.nlp["x"], self.nlp["p"]
+        if rows is not None:
+            nlp = dict(self.nlp, g=self.nlp["g"][rows.tolist()])
         if prob.solver["expand"]:
             opts["expand"] = True  # SX throughout, CasADi's own derivatives
         elif self.derivs.compiled:
             # interpreted, the per-instant Jacobian is slower than CasADi's AD of the graph
             # (30 ms vs 22 ms on c1): only the compiled one replaces it
             opts["jac_g"] = self.jac_g
+            if rows is not None:
+                g_all, J_all = self.jac_g(X, Pp)
+                r = rows.tolist()
+                opts["jac_g"] = ca.Function("nlp_jac_g", [X, Pp], [g_all[r], J_all[r, :]],
+                                            ["x", "p"], ["g", "jac_g_x"])
         if lbfgs:
             ipopt["hessian_approximation"] = "limited-memory"
         elif exact and not prob.solver["expand"]:
@@ -379,16 +416,17 @@ class Planner:
             # the snap/time/thrust objective's exact Hessian without the constraints' curvature:
             # convex, no regularization, and no second derivatives of the deep flatness chain
             # (measured: fewer iterations than the exact Hessian, each ~2x cheaper)
-            X, Pp = self.nlp["x"], self.nlp["p"]
             lam_f = ca.MX.sym("lam_f")
-            lam_g = ca.MX.sym("lam_g", self.nlp["g"].sparsity())
-            H = ca.triu(self.objective_hessian())
-            opts["hess_lag"] = ca.Function("nlp_hess_l", [X, Pp, lam_f, lam_g], [lam_f * H],
+            lam_g = ca.MX.sym("lam_g", nlp["g"].sparsity())
+            if self._H_obj is None:
+                self._H_obj = ca.triu(self.objective_hessian())
+            opts["hess_lag"] = ca.Function("nlp_hess_l", [X, Pp, lam_f, lam_g],
+                                           [lam_f * self._H_obj],
                                            ["x", "p", "lam_f", "lam_g"],
                                            ["triu_hess_gamma_x_x"])
-        opts["iteration_callback"] = self._callback()
+        opts["iteration_callback"] = self._callback(rows)
         opts["show_eval_warnings"] = False
-        return ca.nlpsol("planner", "ipopt", self.nlp, opts)
+        return ca.nlpsol("planner", "ipopt", nlp, opts)
 
     @property
     def exact_hessian(self):
@@ -616,7 +654,7 @@ class Planner:
     def run(self, x0: np.ndarray, start, goal, hover, T: float, hessian: str = "objective",
             lam=None, max_iter: int | None = None, deadline: float | None = None,
             theta=None, stall: bool = False, slow_s: float | None = None,
-            diverge: bool = False) -> Plan:
+            diverge: bool = False, screen: bool = False) -> Plan:
         """One IPOPT solve from ``x0`` (and multipliers ``lam`` = (lam_x, lam_g): a warm
         start); stops at ``deadline`` (perf_counter seconds).  Returns a Plan (no dense check
         yet) whose ``info`` has ``ipopt_success``, ``status``, ``iterations``, ... and ``x``,
@@ -624,16 +662,77 @@ class Planner:
         stalls (see callbacks.Progress), for the ladder's attempts before its last; ``slow_s``:
         stop after two iterations averaging more than this many seconds (status "slow");
         ``diverge``: stop when the iterates leave the feasible region far behind (status
-        "diverged", see callbacks.DIVERGED)."""
-        solver = self.solver(hessian, warm=lam is not None, max_iter=max_iter)
+        "diverged", see callbacks.DIVERGED).
+
+        ``screen`` (a cold solve with the objective's Hessian): row screening, see
+        SCREEN_FAMILIES: the rows far from their bounds at ``x0`` are left out, put back when
+        the solution comes near them, and the solve repeated warm; at most ``max_iter``
+        iterations per solve.  ``info['screening']`` lists the solves (rows kept, iterations,
+        status).  Every row a screened solve's point is left without is more than
+        SCREEN_ADD_M inside its bound, so its multiplier is zero and the point satisfies the
+        whole NLP's optimality conditions as well as the screened one's."""
         p_all = self.parameters(start, goal, hover, T, theta)
-        args = dict(x0=x0, p=p_all, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg, ubg=self.ubg)
+        kw = dict(max_iter=max_iter, deadline=deadline, stall=stall, slow_s=slow_s,
+                  diverge=diverge)
+        t0 = time.perf_counter()
+        if not (screen and hessian == "objective" and lam is None and self.screenable.any()):
+            out = self._ipopt(None, x0, p_all, hessian, lam, **kw)
+        else:
+            out = self._screened(x0, p_all, **kw)
+        info = {"status": out["status"], "ipopt_success": out["ok"],
+                "ipopt_status": out["status"], "iterations": out["iterations"],
+                "solve_time_s": time.perf_counter() - t0, "objective": out["f"],
+                "method": "exact-Hessian IPOPT" if hessian == "exact" else "ipopt",
+                "hessian": hessian, "warm_start": lam is not None}
+        if "screening" in out:
+            info["screening"] = out["screening"]
+        plan = self._plan(out["x"], start, goal, T, info)
+        plan.x = out["x"]
+        plan.lam = out["lam"]
+        return plan
+
+    def _margins(self, x, p) -> np.ndarray:
+        """Every row's distance to its nearer bound at ``x`` (negative: violated)."""
+        g = np.asarray(self.g_fun(x, p)).ravel()
+        with np.errstate(invalid="ignore"):
+            m = np.minimum(g - self.lbg, self.ubg - g)
+        return np.where(np.isnan(m), -np.inf, m)
+
+    def _screened(self, x0, p_all, max_iter, **kw) -> dict:
+        """The screened solves of :meth:`run` (``screen``)."""
+        keep = ~self.screenable | (self._margins(x0, p_all) < SCREEN_KEEP_M)
+        x, lam, iters, rounds = x0, None, 0, []
+        for r in range(SCREEN_ROUNDS + 1):
+            full = bool(keep.all()) or r == SCREEN_ROUNDS
+            rows = None if full else np.flatnonzero(keep)
+            sub = None if lam is None else (lam[0], lam[1] if full else lam[1][rows])
+            out = self._ipopt(rows, x, p_all, "objective", sub, max_iter=max_iter, **kw)
+            iters += out["iterations"]
+            x = out["x"]
+            lam = out["lam"]
+            rounds.append({"rows": int(keep.sum()), "iterations": out["iterations"],
+                           "status": out["status"]})
+            if full or not out["ok"]:
+                break
+            add = ~keep & (self._margins(x, p_all) < SCREEN_ADD_M)
+            if not add.any():
+                break
+            keep |= add
+        out.update(iterations=iters, screening=rounds)
+        return out
+
+    def _ipopt(self, rows, x0, p_all, hessian, lam, max_iter=None, deadline=None, stall=False,
+               slow_s=None, diverge=False) -> dict:
+        """One IPOPT run on the rows ``rows`` of g (None: all); the multipliers it returns
+        cover every row (zero for those left out)."""
+        solver = self.solver(hessian, warm=lam is not None, max_iter=max_iter, rows=rows)
+        lbg, ubg = (self.lbg, self.ubg) if rows is None else (self.lbg[rows], self.ubg[rows])
+        args = dict(x0=x0, p=p_all, lbx=self.lbx, ubx=self.ubx, lbg=lbg, ubg=ubg)
         if lam is not None:
             args.update(lam_x0=lam[0], lam_g0=lam[1])
-        cb = self._callback()
+        cb = self._callback(rows)
         cb.reset(deadline, stall=stall, slow_s=slow_s, diverge=diverge,
                  linear=hessian == "objective" and not self.strict_stationary)
-        t0 = time.perf_counter()
         sol = solver(**args)
         stats = solver.stats()
         cb.deadline = None
@@ -652,16 +751,14 @@ class Planner:
         elif cb.diverged:
             status = (f"diverged (constraint violation {cb.history[-1][1]:.3g}, from "
                       f"{cb.history[0][1]:.3g})")
-        x = np.asarray(sol["x"]).ravel()
-        info = {"status": status, "ipopt_success": ok, "ipopt_status": status,
-                "iterations": int(stats.get("iter_count", 0)),
-                "solve_time_s": time.perf_counter() - t0, "objective": float(sol["f"]),
-                "method": "exact-Hessian IPOPT" if hessian == "exact" else "ipopt",
-                "hessian": hessian, "warm_start": lam is not None}
-        plan = self._plan(x, start, goal, T, info)
-        plan.x = x
-        plan.lam = (np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())
-        return plan
+        lam_g = np.asarray(sol["lam_g"]).ravel()
+        if rows is not None:
+            full = np.zeros(self.ng)
+            full[rows] = lam_g
+            lam_g = full
+        return {"x": np.asarray(sol["x"]).ravel(), "ok": ok, "status": status,
+                "iterations": int(stats.get("iter_count", 0)), "f": float(sol["f"]),
+                "lam": (np.asarray(sol["lam_x"]).ravel(), lam_g)}
 
     def _plan(self, x, start, goal, T, info) -> Plan:
         P = self._params(start, goal, T)
@@ -672,6 +769,11 @@ class Planner:
                     samples=self.N, compiled_derivatives=self.derivs.compiled,
                     degree=self.degree, segments=self.segments)
         return Plan(self.problem, self.basis, coeffs, T, info=info)
+
+
+def _rows_key(rows) -> bytes:
+    """A hashable key of a row subset (sorted indices)."""
+    return np.asarray(rows, np.int64).tobytes()
 
 
 def solve(problem, progress: bool = False) -> Plan:
