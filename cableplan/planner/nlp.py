@@ -668,9 +668,10 @@ class Planner:
         SCREEN_FAMILIES: the rows far from their bounds at ``x0`` are left out, put back when
         the solution comes near them, and the solve repeated warm; at most ``max_iter``
         iterations per solve.  ``info['screening']`` lists the solves (rows kept, iterations,
-        status).  Every row a screened solve's point is left without is more than
-        SCREEN_ADD_M inside its bound, so its multiplier is zero and the point satisfies the
-        whole NLP's optimality conditions as well as the screened one's."""
+        status).  When the solves converge, every row the last one was left without is more
+        than SCREEN_ADD_M inside its bound, so its multiplier is zero and the point satisfies
+        the whole NLP's optimality conditions as well as the screened one's; a screened solve
+        that fails ends the loop (its point may break rows it was left without)."""
         p_all = self.parameters(start, goal, hover, T, theta)
         kw = dict(max_iter=max_iter, deadline=deadline, stall=stall, slow_s=slow_s,
                   diverge=diverge)
