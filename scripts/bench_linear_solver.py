@@ -26,7 +26,6 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "scripts"))
 
 SEEDS = (1, 5, 6, 8, 24, 33, 40, 37, 27, 21, 91, 7, 65, 30)
 ORDERINGS = {"automatic": {}, "QAMD": {"mumps_pivot_order": 6}}
@@ -35,13 +34,13 @@ ORDERINGS = {"automatic": {}, "QAMD": {"mumps_pivot_order": 6}}
 def per_iteration(path: str, hessian: str, options: dict, iterations: int):
     """(median s per iteration over 3 runs, iterations of a run) for one problem file."""
     import cableplan.planner.nlp as nlp
-    from bench_obstacle_rows import first_guess
+    from cableplan.planner.ladder import first_point
     from cableplan.problem import load_problem
     nlp.LINEAR_SOLVER = dict(options)
     prob = load_problem(path)
     prob.solver["compile"] = "auto"
     pl = nlp.Planner(prob)
-    start, goal, hover, T, x0, _ = first_guess(pl)
+    start, goal, hover, T, x0, _ = first_point(pl)
     pl.solver(hessian, max_iter=iterations)
     ts, its = [], 0
     for _ in range(3):

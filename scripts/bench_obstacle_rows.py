@@ -38,16 +38,6 @@ def _plain_soft_max(v):
     return ca.log(ca.sum1(ca.exp(O.BETA * v))) / O.BETA - np.log(v.numel()) / O.BETA
 
 
-def first_guess(pl):
-    """(start, goal, hover, T, x0, strategy): the boundaries and the initial point of the
-    ladder's first attempt (planner/ladder.py primary_guess; the planner's scale set)."""
-    from cableplan.planner.ladder import primary_guess
-    start, goal, hover = pl._boundaries(None, None)
-    T = pl.problem.duration
-    _, _, strategy, C0 = primary_guess(pl, start, goal, T)
-    return start, goal, hover, T, pl._pack(C0, T), strategy
-
-
 def obstacle_seeds(n: int):
     """The seeds below ``n`` whose generated suite problem has an obstacle."""
     from cableplan.generator import GenerationError, generate_problem
@@ -63,6 +53,7 @@ def obstacle_seeds(n: int):
 def child(seed: int, form: str) -> dict:
     from cableplan.generator import generate_problem
     from cableplan.planner import Planner
+    from cableplan.planner.ladder import first_point
     from cableplan.planner.constraints import obstacles as O
     from cableplan.problem import parse_problem
     if form == "plain":
@@ -70,7 +61,7 @@ def child(seed: int, form: str) -> dict:
     d = generate_problem(seed, "suite").problem
     d.setdefault("solver", {})["compile"] = False
     pl = Planner(parse_problem(d))
-    start, goal, hover, T, x0, how = first_guess(pl)
+    start, goal, hover, T, x0, how = first_point(pl)
     t = time.perf_counter()
     plan = pl.run(x0, start, goal, hover, T, "objective", max_iter=100, stall=True,
                   diverge=True)

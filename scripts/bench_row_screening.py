@@ -35,13 +35,13 @@ MODES = ("all rows", "screened")
 
 
 def child(seed: int, mode: str) -> dict:
-    from bench_obstacle_rows import first_guess
     from cableplan.generator import generate_problem
     from cableplan.plan import dense_check
     from cableplan.planner import Planner
+    from cableplan.planner.ladder import first_point
     from cableplan.problem import parse_problem
     pl = Planner(parse_problem(generate_problem(seed, "suite").problem))
-    start, goal, hover, T, x0, how = first_guess(pl)
+    start, goal, hover, T, x0, how = first_point(pl)
     for _ in range(2):
         t = time.perf_counter()
         plan = pl.run(x0, start, goal, hover, T, "objective", max_iter=100, stall=True,

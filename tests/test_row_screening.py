@@ -10,7 +10,7 @@ import cableplan.planner.nlp as nlp
 from cableplan.errors import ProblemError
 from cableplan.generator import generate_problem
 from cableplan.planner import Planner
-from cableplan.planner.ladder import primary_guess
+from cableplan.planner.ladder import first_point
 from cableplan.problem import parse_problem
 
 SEED = 11  # class b, n 3, two obstacles on the straight path: the front end's detour
@@ -23,9 +23,7 @@ def _planner(**solver):
 
 
 def _first(pl, screen):
-    start, goal, hover = pl._boundaries(None, None)
-    T = pl.problem.duration
-    x0 = pl._pack(primary_guess(pl, start, goal, T)[3], T)
+    start, goal, hover, T, x0, _ = first_point(pl)
     plan = pl.run(x0, start, goal, hover, T, "objective", max_iter=100, screen=screen)
     p = pl.parameters(start, goal, hover, T)
     return plan, pl._margins(plan.x, p)

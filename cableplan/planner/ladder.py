@@ -32,7 +32,7 @@ import numpy as np
 from ..plan import Plan, dense_check
 from .guide import Guide, violation_score
 
-__all__ = ["solve_cold", "primary_guess", "HOMOTOPY"]
+__all__ = ["solve_cold", "primary_guess", "first_point", "HOMOTOPY"]
 
 FIRST_CAP = 100  # iterations of an objective-Hessian attempt (those that converge: mostly 5-60)
 #: an exact-Hessian attempt whose iterations average more than this (s) is stopped and the
@@ -201,6 +201,16 @@ def primary_guess(planner, start, goal, T, initial=None):
         strategy = f"{_motion_strategy(motion)} ({how})"
     planner.set_scale(C0, start, goal, T)
     return guide, motion, strategy, C0
+
+
+def first_point(planner):
+    """(start, goal, hover, T, x0, strategy) of a cold solve of the planner's own problem:
+    its boundaries and the ladder's first initial point, packed (for benchmarks and tests
+    that run the first attempt alone)."""
+    start, goal, hover = planner._boundaries(None, None)
+    T = planner.problem.duration
+    _, _, strategy, C0 = primary_guess(planner, start, goal, T)
+    return start, goal, hover, T, planner._pack(C0, T), strategy
 
 
 def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):

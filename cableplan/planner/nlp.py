@@ -142,7 +142,7 @@ class Planner:
         # every solve on the exact Hessian's stationary test (see callbacks.Progress): the
         # free-duration search's first plan, whose point decides its local optimum
         self.strict_stationary = False
-        self._cb = None
+        self._cb = {}  # the iteration callbacks: one per row subset (None: every row)
         self._solvers = {}
         self._exact_h = None
         self._H_obj = None  # the objective Hessian's upper triangle (MX), built once
@@ -312,7 +312,7 @@ class Planner:
         # the rows row screening may leave out (see SCREEN_FAMILIES), in g's order
         self.screenable = np.concatenate([
             np.tile([f in SCREEN_FAMILIES for f in self.row_family], N),
-            np.zeros(3 * len(gw), bool)]).astype(bool)
+            np.zeros(3 * len(gw), bool)])
         self.lbx = -np.inf * np.ones(nx)
         self.ubx = np.inf * np.ones(nx)
         # with the objective-only Hessian, a first attempt capped at 100 iterations; the
@@ -345,10 +345,8 @@ class Planner:
         # IPOPT keeps only a reference, and a freed callback stops the solver that used it at
         # iteration 0 (User_Requested_Stop)
         key = None if rows is None else _rows_key(rows)
-        if self._cb is None:
-            self._cb = {}
         if key not in self._cb:
-            lbg, ubg = (self.lbg, self.ubg) if rows is None else (self.lbg[rows], self.ubg[rows])
+            lbg, ubg = self._row_bounds(rows)
             cb = Progress(self.nx, lbg.size, self.nlp["p"].numel(), lbg, ubg,
                           verbose=self.progress)
             rel = self.problem.solver["stationary"]
@@ -692,6 +690,10 @@ class Planner:
         plan.lam = out["lam"]
         return plan
 
+    def _row_bounds(self, rows):
+        """(lbg, ubg) of the rows ``rows`` of g (None: every row)."""
+        return (self.lbg, self.ubg) if rows is None else (self.lbg[rows], self.ubg[rows])
+
     def _margins(self, x, p) -> np.ndarray:
         """Every row's distance to its nearer bound at ``x`` (negative: violated)."""
         g = np.asarray(self.g_fun(x, p)).ravel()
@@ -727,7 +729,7 @@ class Planner:
         """One IPOPT run on the rows ``rows`` of g (None: all); the multipliers it returns
         cover every row (zero for those left out)."""
         solver = self.solver(hessian, warm=lam is not None, max_iter=max_iter, rows=rows)
-        lbg, ubg = (self.lbg, self.ubg) if rows is None else (self.lbg[rows], self.ubg[rows])
+        lbg, ubg = self._row_bounds(rows)
         args = dict(x0=x0, p=p_all, lbx=self.lbx, ubx=self.ubx, lbg=lbg, ubg=ubg)
         if lam is not None:
             args.update(lam_x0=lam[0], lam_g0=lam[1])
