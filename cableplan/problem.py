@@ -359,7 +359,7 @@ def parse_problem(data: dict, source: str | None = None) -> Problem:
     s = data.get("solver") or {}
     _keys(s, "solver", ("segments", "degree", "samples", "max_iter", "init", "dense_factor",
                         "tol", "hessian", "expand", "compile", "time_limit", "stationary",
-                        "screen_rows"))
+                        "screen_rows", "feasible_sqp"))
     deg = s.get("degree", "auto")
     if deg != "auto":
         deg = _int(deg, "solver.degree", lo=flatmap.order + 1)
@@ -380,13 +380,16 @@ def parse_problem(data: dict, source: str | None = None) -> Problem:
               "time_limit": _num(s.get("time_limit", 120.0), "solver.time_limit", lo=0,
                                  lo_open=True),
               "stationary": _num(s.get("stationary", 1e-3), "solver.stationary", lo=0),
-              "screen_rows": s.get("screen_rows", False)}
+              "screen_rows": s.get("screen_rows", False),
+              "feasible_sqp": s.get("feasible_sqp", True)}
     if solver["hessian"] not in ("objective", "exact"):
         raise ProblemError("solver.hessian", "objective or exact", solver["hessian"])
     if not isinstance(solver["expand"], bool):
         raise ProblemError("solver.expand", "true or false", solver["expand"])
     if not isinstance(solver["screen_rows"], bool):
         raise ProblemError("solver.screen_rows", "true or false", solver["screen_rows"])
+    if not isinstance(solver["feasible_sqp"], bool):
+        raise ProblemError("solver.feasible_sqp", "true or false", solver["feasible_sqp"])
     if not (isinstance(solver["compile"], bool) or solver["compile"] == "auto"):
         raise ProblemError("solver.compile", "auto, true or false", solver["compile"])
     prob = Problem(

@@ -195,7 +195,8 @@ def test_a_diverging_objective_hessian_attempt_hands_over_to_the_exact_hessian(m
     from cableplan.planner import callbacks
     monkeypatch.setattr(callbacks.Progress, "_diverged", lambda self: len(self.history) >= 2)
     d = copy.deepcopy(ANCHORED_A4)
-    d.setdefault("solver", {})["compile"] = False
+    # IPOPT's ladder alone (the feasible SQP, first by default, solves this chain)
+    d.setdefault("solver", {}).update(compile=False, feasible_sqp=False)
     plan = Planner(parse_problem(d)).solve()
     att = plan.info["attempts"]
     assert att[0]["status"].startswith("diverged") and "objective Hessian" in att[0]["strategy"]

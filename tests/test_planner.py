@@ -316,7 +316,8 @@ def test_c1_warm_resolve_after_goal_change(c1):
     assert plan2.info["method"] == "sqp", plan2.info["method"]
     assert plan2.info["iterations"] <= 6
     # (the cold solve run to IPOPT's tol, not stopped when its objective is stationary)
-    tight = dataclasses.replace(prob, solver={**prob.solver, "stationary": 0.0})
+    tight = dataclasses.replace(prob, solver={**prob.solver, "stationary": 0.0,
+                                              "feasible_sqp": False})
     cold = Planner(tight).solve(goal=goal)
     assert cold.info["method"] == "ipopt" and cold.success
     assert plan2.info["snap"] == pytest.approx(cold.info["snap"], rel=1e-6)  # unscaled
@@ -509,7 +510,9 @@ def test_progress_callback_survives_other_solvers(capfd):
     """Regression: every solver built after the first freed the first one's progress callback,
     and IPOPT then stopped at iteration 0 (User_Requested_Stop): the CLI's duration search
     fell back to the exact Hessian on every trial."""
-    pl = Planner(load_problem(PROBLEMS / "c1_rest_to_rest.yaml"), progress=True)
+    prob = load_problem(PROBLEMS / "c1_rest_to_rest.yaml")
+    prob = dataclasses.replace(prob, solver={**prob.solver, "feasible_sqp": False})  # IPOPT's
+    pl = Planner(prob, progress=True)
     pl._make_solver(warm=False, exact=True)  # as the duration search and the retries do
     plan = pl.solve()
     assert plan.success and plan.info["method"] == "ipopt", plan.info["status"]

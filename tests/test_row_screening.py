@@ -61,7 +61,8 @@ def test_rows_left_out_come_back_when_the_plan_nears_them(monkeypatch):
 
 
 def test_the_ladder_screens_when_asked():
-    pl = _planner(screen_rows=True)
+    # screening is for IPOPT's attempts: the feasible SQP, first by default, is turned off
+    pl = _planner(screen_rows=True, feasible_sqp=False)
     plan = pl.solve()
     assert plan.info["verdict"] == "solved"
     assert plan.info["screening"][0]["rows"] < pl.ng

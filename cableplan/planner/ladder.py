@@ -34,6 +34,9 @@ from .guide import Guide, violation_score
 
 __all__ = ["solve_cold", "primary_guess", "first_point", "HOMOTOPY"]
 
+#: iterations of a feasible-SQP attempt (measured from the guess on the generated problems:
+#: mostly 1-60, up to 110)
+FSQP_CAP = 150
 FIRST_CAP = 100  # iterations of an objective-Hessian attempt (those that converge: mostly 5-60)
 #: an exact-Hessian attempt whose iterations average more than this (s) is stopped and the
 #: ladder goes on with IPOPT's limited-memory Hessian (n = 12 with four robots: 16 s each)
@@ -111,11 +114,18 @@ class _Ladder:
         return "lbfgs" if hessian == "exact" and self.exact_slow else hessian
 
     def attempt(self, strategy, planner, x0, hessian, lam=None, theta=None, max_iter=None,
-                last=False, finish=True):
+                last=False, finish=True, method="ipopt"):
         """One solve of the ladder, recorded; an objective-Hessian solve stops when it
-        diverges (see callbacks.DIVERGED), an exact-Hessian one when it is too slow."""
+        diverges (see callbacks.DIVERGED), an exact-Hessian one when it is too slow.
+        ``method`` "fsqp": the feasible SQP (see nlp.FSQP_OPTIONS) instead of IPOPT."""
         if self.remaining() <= 0 or self.solved is not None:
             return None
+        if method == "fsqp":
+            plan = planner.run(x0, self.start, self.goal, self.hover, self.T, "objective",
+                               max_iter=max_iter, deadline=self.share(last), method="fsqp")
+            plan = planner.finish(plan, self.start, self.goal, self.hover, self.refine,
+                                  self.deadline)
+            return self._record(strategy, plan)
         if self.hessian(hessian) != hessian:
             hessian, strategy = "lbfgs", strategy.replace("exact Hessian",
                                                           "limited-memory Hessian")
@@ -230,6 +240,16 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
     # attempt then stops as diverged and the exact Hessian takes over from the same guess
     # (every objective-Hessian attempt capped at FIRST_CAP, and never above max_iter)
     cap = min(FIRST_CAP, prob.solver["max_iter"]) if hess_user == "objective" else None
+    # first of all, when the guess meets every row (or does once projected onto them: a
+    # detour a few mm inside an obstacle's margin): the feasible SQP, whose iterates stay
+    # feasible (see nlp.FSQP_OPTIONS)
+    if hess_user == "objective" and prob.solver["feasible_sqp"]:
+        p0 = planner.parameters(start, goal, hover, T)
+        xf = x0 if planner.feasible(x0, p0) else planner.project_feasible(x0, p0)
+        if xf is not None:
+            L.attempt(f"{strategy}{'' if xf is x0 else ', projected'}, feasible SQP",
+                      planner, xf, "objective", max_iter=min(FSQP_CAP, prob.solver["max_iter"]),
+                      method="fsqp")
     L.attempt(f"{strategy}, {hess_user} Hessian", planner, x0, hess_user, max_iter=cap)
 
     # 2. the exact Hessian from the same guess

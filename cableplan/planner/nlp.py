@@ -11,7 +11,10 @@ are NLP parameters) and warm-starts from the previous solution.
 """
 from __future__ import annotations
 
+import contextlib
+import io
 import logging
+import os
 import sys
 import time
 
@@ -54,6 +57,24 @@ SCREEN_FAMILIES = ("collision", "floor")
 SCREEN_KEEP_M = 0.15
 SCREEN_ADD_M = 0.02
 SCREEN_ROUNDS = 3
+#: the feasible SQP (CasADi's ``feasiblesqpmethod``, a trust-region SQP whose iterates all
+#: meet the constraints: each step is made feasible again by inner iterations on the
+#: linearized rows) with the objective's Hessian and DAQP QPs: the ladder's first attempt when
+#: the initial point meets every row (``solver.feasible_sqp``).  An interior point leaves a
+#: feasible guess on its first steps, and on an anchored chain (derivative order 10-14) it
+#: did not come back (IPOPT's first step on s37: 1.5 cm in the control points, tension
+#: -0.2 N); measured from the same point (scripts/bench_feasible_sqp.py,
+#: results/feasible_sqp.md)
+#: its optimality tolerance (at least): with IPOPT's default 1e-8, s37 took 150 iterations to
+#: the optimum it reached in 24 at 1e-6
+FSQP_OPTIM_TOL = 1e-6
+#: Gauss-Newton steps of the projection of an initial point onto the rows' feasible set
+#: (Planner.project_feasible) before the feasible SQP
+PROJECT_STEPS = 10
+PROJECT_PUSH_M = 1e-5
+FSQP_OPTIONS = {"qpsol": "daqp", "qpsol_options": {"error_on_fail": False},
+                "hessian_approximation": "exact", "print_iteration": False,
+                "print_header": False, "print_status": False}
 
 
 def resolve_segments(problem) -> tuple[int, int]:
@@ -334,6 +355,8 @@ class Planner:
         self.g_fun = ca.Function("nlp_g", [X, pp], [self.derivs.g])
         self._solvers = {}
         self._sqp = None
+        self._fsqp = {}
+        self._proj = None
 
     def _refresh_derivatives(self):
         """Switch to the compiled library once its background compile has finished."""
@@ -425,6 +448,79 @@ class Planner:
         opts["iteration_callback"] = self._callback(rows)
         opts["show_eval_warnings"] = False
         return ca.nlpsol("planner", "ipopt", nlp, opts)
+
+    def fsqp_solver(self, max_iter: int | None = None):
+        """The feasible SQP (see FSQP_OPTIONS), built once per iteration cap: the objective's
+        Hessian (symmetric, convex), the per-instant rows and Jacobian when compiled."""
+        key = (max_iter, self.derivs.compiled)
+        if key not in self._fsqp:
+            from .callbacks import FEASIBLE_TOL
+            X, Pp = self.nlp["x"], self.nlp["p"]
+            lam_f = ca.MX.sym("lam_f")
+            lam_g = ca.MX.sym("lam_g", self.nlp["g"].sparsity())
+            H = self.objective_hessian()
+            opts = dict(FSQP_OPTIONS, print_time=False, error_on_fail=False,
+                        max_iter=max_iter or self.problem.solver["max_iter"],
+                        optim_tol=max(self.problem.solver["tol"], FSQP_OPTIM_TOL),
+                        feas_tol=FEASIBLE_TOL,
+                        iteration_callback=self._callback(None))
+            opts["hess_lag"] = ca.Function("nlp_hess_l", [X, Pp, lam_f, lam_g], [lam_f * H],
+                                           ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
+            if self.derivs.compiled:
+                opts["g"] = ca.Function("nlp_g", [X, Pp], [self.derivs.g], ["x", "p"], ["g"])
+                opts["jac_g"] = ca.Function("nlp_jac_g", [X, Pp], [self.derivs.jac],
+                                            ["x", "p"], ["jac_g_x"])
+            with quiet_stdout():
+                self._fsqp[key] = ca.nlpsol("planner_fsqp", "feasiblesqpmethod", self.nlp,
+                                            opts)
+        return self._fsqp[key]
+
+    def feasible(self, x, p) -> bool:
+        """Whether ``x`` meets every row of the NLP (within callbacks.FEASIBLE_TOL), with
+        the parameters ``p``."""
+        from .callbacks import FEASIBLE_TOL
+        return bool(np.all(self._margins(x, p) >= -FEASIBLE_TOL))
+
+    def project_feasible(self, x0, p, steps: int = PROJECT_STEPS):
+        """``x0`` moved onto the feasible set of the rows, or None: Gauss-Newton projection
+        steps, each the smallest move of the free control points (Euclidean, m) that meets
+        the rows linearized at the current point (a QP, DAQP); for a guess a few mm inside
+        the obstacles' margins (the front end's detours, fitted by the spline)."""
+        if self._proj is None:
+            J = self.jac_g.sparsity_out(1)
+            self._proj = ca.conic("planner_projection", "daqp",
+                                  {"h": ca.Sparsity.diag(self.nx), "a": J},
+                                  {"error_on_fail": False})
+        x = np.asarray(x0, float).copy()
+        for _ in range(steps):
+            if self.feasible(x, p):
+                return x
+            g, J = self.jac_g(x, p)
+            g = np.asarray(g).ravel()
+            # rows scaled to unit gradients, so that DAQP's tolerances are in metres of motion
+            # for every family (the body-rate rows' gradients are 1e3-1e4 times the others')
+            norm = np.sqrt(np.asarray(ca.sum2(J * J)).ravel())
+            w = 1.0 / np.where(norm > 0, norm, 1.0)
+            lba, uba = w * (self.lbg - g), w * (self.ubg - g)
+            # the rows violated or nearly active (with a gradient) are asked to come
+            # PROJECT_PUSH_M inside: those the linearized step would leave on their bound
+            # are pushed back out by the curvature (measured: c1 with a body-rate limit, the
+            # body-rate and tension rows of neighbouring instants taking turns, 1e-3 out)
+            wide = uba - lba > 4 * PROJECT_PUSH_M
+            lo = wide & (norm > 1e-12) & (-lba < PROJECT_PUSH_M)
+            hi = wide & (norm > 1e-12) & (uba < PROJECT_PUSH_M)
+            lba[lo] += PROJECT_PUSH_M
+            uba[hi] -= PROJECT_PUSH_M
+            sol = self._proj(h=ca.DM.eye(self.nx), g=np.zeros(self.nx),
+                             a=ca.mtimes(ca.diag(ca.DM(w)), J), lba=lba, uba=uba,
+                             lbx=self.lbx - x, ubx=self.ubx - x)
+            if not self._proj.stats().get("success", False):
+                return None
+            dx = np.asarray(sol["x"]).ravel()
+            if not np.all(np.isfinite(dx)):
+                return None
+            x = x + dx
+        return x if self.feasible(x, p) else None
 
     @property
     def exact_hessian(self):
@@ -652,7 +748,7 @@ class Planner:
     def run(self, x0: np.ndarray, start, goal, hover, T: float, hessian: str = "objective",
             lam=None, max_iter: int | None = None, deadline: float | None = None,
             theta=None, stall: bool = False, slow_s: float | None = None,
-            diverge: bool = False, screen: bool = False) -> Plan:
+            diverge: bool = False, screen: bool = False, method: str = "ipopt") -> Plan:
         """One IPOPT solve from ``x0`` (and multipliers ``lam`` = (lam_x, lam_g): a warm
         start); stops at ``deadline`` (perf_counter seconds).  Returns a Plan (no dense check
         yet) whose ``info`` has ``ipopt_success``, ``status``, ``iterations``, ... and ``x``,
@@ -669,19 +765,25 @@ class Planner:
         status).  When the solves converge, every row the last one was left without is more
         than SCREEN_ADD_M inside its bound, so its multiplier is zero and the point satisfies
         the whole NLP's optimality conditions as well as the screened one's; a screened solve
-        that fails ends the loop (its point may break rows it was left without)."""
+        that fails ends the loop (its point may break rows it was left without).
+
+        ``method`` "fsqp": the feasible SQP (see FSQP_OPTIONS; the objective's Hessian, from a
+        feasible ``x0``, cold) instead of IPOPT."""
         p_all = self.parameters(start, goal, hover, T, theta)
         kw = dict(max_iter=max_iter, deadline=deadline, stall=stall, slow_s=slow_s,
                   diverge=diverge)
         t0 = time.perf_counter()
-        if not (screen and hessian == "objective" and lam is None and self.screenable.any()):
+        if method == "fsqp":
+            out = self._fsqp_run(x0, p_all, max_iter, deadline)
+        elif not (screen and hessian == "objective" and lam is None and self.screenable.any()):
             out = self._ipopt(None, x0, p_all, hessian, lam, **kw)
         else:
             out = self._screened(x0, p_all, **kw)
         info = {"status": out["status"], "ipopt_success": out["ok"],
                 "ipopt_status": out["status"], "iterations": out["iterations"],
                 "solve_time_s": time.perf_counter() - t0, "objective": out["f"],
-                "method": "exact-Hessian IPOPT" if hessian == "exact" else "ipopt",
+                "method": ("feasible SQP" if method == "fsqp" else
+                           "exact-Hessian IPOPT" if hessian == "exact" else "ipopt"),
                 "hessian": hessian, "warm_start": lam is not None}
         if "screening" in out:
             info["screening"] = out["screening"]
@@ -763,6 +865,31 @@ class Planner:
                 "iterations": int(stats.get("iter_count", 0)), "f": float(sol["f"]),
                 "lam": (np.asarray(sol["lam_x"]).ravel(), lam_g)}
 
+    def _fsqp_run(self, x0, p_all, max_iter=None, deadline=None) -> dict:
+        """One feasible-SQP run (see FSQP_OPTIONS) from ``x0``, stopped at ``deadline``."""
+        solver = self.fsqp_solver(max_iter)
+        cb = self._callback(None)
+        # only the deadline stops it: a trust-region step is short while the radius is, so
+        # the objective's slow change is no sign of convergence (the stationary test stopped
+        # s37 at iteration 5 of 24, objective 4 % above the optimum)
+        cb.reset(deadline, linear=True)
+        stationary, cb.stop_when_stationary = cb.stop_when_stationary, False
+        try:
+            with quiet_stdout():
+                sol = solver(x0=x0, p=p_all, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg,
+                             ubg=self.ubg)
+        finally:
+            cb.stop_when_stationary = stationary
+            cb.deadline = None
+        stats = solver.stats()
+        status = str(stats.get("return_status", "unknown"))
+        ok = bool(stats.get("success", False)) and status == "Solve_Succeeded"
+        if cb.stopped:
+            status = "time limit"
+        return {"x": np.asarray(sol["x"]).ravel(), "ok": ok, "status": status,
+                "iterations": int(stats.get("iter_count", 0)), "f": float(sol["f"]),
+                "lam": (np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())}
+
     def _plan(self, x, start, goal, T, info) -> Plan:
         P = self._params(start, goal, T)
         Cm = np.asarray(self.C_fun(x, P))
@@ -772,6 +899,24 @@ class Planner:
                     samples=self.N, compiled_derivatives=self.derivs.compiled,
                     degree=self.degree, segments=self.segments)
         return Plan(self.problem, self.basis, coeffs, T, info=info)
+
+
+@contextlib.contextmanager
+def quiet_stdout():
+    """Standard output silenced, at the file descriptor and in Python: CasADi 3.8's
+    feasiblesqpmethod prints debug lines (its sparsity pattern, trust-region steps) whatever
+    its print options, some through std::cout, some through Python."""
+    sys.stdout.flush()
+    saved, null = os.dup(1), os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(null, 1)
+        with contextlib.redirect_stdout(io.StringIO()):
+            yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(null)
 
 
 def _rows_key(rows) -> bytes:
