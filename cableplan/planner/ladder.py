@@ -243,7 +243,10 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
     # first of all, when the guess meets every row (or does once projected onto them: a
     # detour a few mm inside an obstacle's margin): the feasible SQP, whose iterates stay
     # feasible (see nlp.FSQP_OPTIONS)
-    if hess_user == "objective" and prob.solver["feasible_sqp"]:
+    # (not for the free-duration search's first plan, which decides the free NLP's local
+    # optimum: from the feasible SQP's, c1_min_time ends at 1.632 s, from IPOPT's at 1.605 s)
+    if hess_user == "objective" and prob.solver["feasible_sqp"] and \
+            not planner.strict_stationary:
         p0 = planner.parameters(start, goal, hover, T)
         xf = x0 if planner.feasible(x0, p0) else planner.project_feasible(x0, p0)
         if xf is not None:
