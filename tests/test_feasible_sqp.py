@@ -80,8 +80,9 @@ def test_ipopt_does_not_improve_on_its_optimum():
 def test_projection_onto_the_rows():
     """A generated detour guess a few mm inside an obstacle's margin is moved onto the rows by
     a step of about that size; a guess no small step can mend gives None."""
-    pl = Planner(parse_problem({**generate_problem(28, "suite").problem,
-                                "solver": {"compile": False}}))
+    d = generate_problem(28, "suite").problem
+    d["solver"] = {**d.get("solver", {}), "compile": False}  # the generator's segments kept
+    pl = Planner(parse_problem(d))
     start, goal, hover, T, x0, _ = first_point(pl)
     p = pl.parameters(start, goal, hover, T)
     short = -pl._margins(x0, p).min()
@@ -96,7 +97,7 @@ def test_projection_onto_the_rows():
 
 def test_the_ladder_projects_an_infeasible_guess_first():
     d = generate_problem(28, "suite").problem
-    d["solver"] = {"compile": False}
+    d["solver"] = {**d.get("solver", {}), "compile": False}
     plan = Planner(parse_problem(d)).solve()
     first = plan.info["attempts"][0]
     assert first["strategy"].endswith("projected, feasible SQP"), first
@@ -120,3 +121,17 @@ def test_nothing_reaches_stdout(capfd):
     pl.run(x0, start, goal, hover, T, "objective", max_iter=150, method="fsqp")
     out = capfd.readouterr().out
     assert out == "", out[:200]
+
+
+def test_generated_anchored_two_robot_chain():
+    """Generated suite s37 (class a, n 6, two robots, derivative order 10): the guess meets
+    every limit and IPOPT's attempts all left it (each ran to the time limit in the suite
+    benchmark); the feasible SQP solves it from the guess, and the plan meets every limit."""
+    d = generate_problem(37, "suite").problem
+    d["solver"] = {**d.get("solver", {}), "compile": False, "time_limit": 60}
+    plan = Planner(parse_problem(d)).solve()
+    first = plan.info["attempts"][0]
+    assert first["strategy"].endswith(", feasible SQP") and first["status"] == "solved", first
+    assert plan.info["verdict"] == "solved" and plan.info["optimal"]
+    chk = plan.check()
+    assert all(chk[k] == 0.0 for k in ("thrust", "tilt", "tension", "body_rate", "floor")), chk

@@ -31,12 +31,10 @@ import numpy as np
 
 from ..plan import Plan, dense_check
 from .guide import Guide, violation_score
+from .nlp import FSQP_MAX_ITER
 
 __all__ = ["solve_cold", "primary_guess", "first_point", "HOMOTOPY"]
 
-#: iterations of a feasible-SQP attempt (measured from the guess on the generated problems:
-#: mostly 1-60, up to 110)
-FSQP_CAP = 150
 FIRST_CAP = 100  # iterations of an objective-Hessian attempt (those that converge: mostly 5-60)
 #: an exact-Hessian attempt whose iterations average more than this (s) is stopped and the
 #: ladder goes on with IPOPT's limited-memory Hessian (n = 12 with four robots: 16 s each)
@@ -251,7 +249,7 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
         xf = x0 if planner.feasible(x0, p0) else planner.project_feasible(x0, p0)
         if xf is not None:
             L.attempt(f"{strategy}{'' if xf is x0 else ', projected'}, feasible SQP",
-                      planner, xf, "objective", max_iter=min(FSQP_CAP, prob.solver["max_iter"]),
+                      planner, xf, "objective", max_iter=min(FSQP_MAX_ITER, prob.solver["max_iter"]),
                       method="fsqp")
     L.attempt(f"{strategy}, {hess_user} Hessian", planner, x0, hess_user, max_iter=cap)
 

@@ -68,6 +68,9 @@ SCREEN_ROUNDS = 3
 #: its optimality tolerance (at least): with IPOPT's default 1e-8, s37 took 150 iterations to
 #: the optimum it reached in 24 at 1e-6
 FSQP_OPTIM_TOL = 1e-6
+#: iterations of a feasible-SQP solve (measured from the guess on the generated problems:
+#: mostly 1-60, up to 110)
+FSQP_MAX_ITER = 150
 #: Gauss-Newton steps of the projection of an initial point onto the rows' feasible set
 #: (Planner.project_feasible) before the feasible SQP
 PROJECT_STEPS = 10
@@ -790,6 +793,7 @@ class Planner:
         plan = self._plan(out["x"], start, goal, T, info)
         plan.x = out["x"]
         plan.lam = out["lam"]
+        plan.x0 = np.asarray(x0, float)  # the refinement of a feasible SQP's plan may need it
         return plan
 
     def _row_bounds(self, rows):

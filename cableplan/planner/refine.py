@@ -14,6 +14,7 @@ import time
 import numpy as np
 
 from ..plan import Plan, dense_check
+from .nlp import FSQP_MAX_ITER
 
 __all__ = ["finish", "exceeded_instants", "map_multipliers"]
 
@@ -49,9 +50,29 @@ def finish(planner, plan: Plan, start, goal, hover, refine: int, deadline=None) 
                         segments=planner.segments)
         finer._scale = planner._scale
         x0 = finer._pack(plan.coeffs, plan.duration)
-        lam2 = map_multipliers(finer, planner, lam) if warm else None
-        fp = finer.run(x0, start, goal, hover, plan.duration, plan.info["hessian"],
-                       lam=lam2, deadline=deadline, stall=True)
+        fp = None
+        if plan.info.get("method") == "feasible SQP":
+            # a feasible SQP's plan is re-solved by it too, from the plan projected onto the
+            # finer grid's rows (the new instants' rows are the ones it breaks): IPOPT's
+            # warm re-solve of an anchored chain's plan left the equilibrium manifold (s37
+            # on 14 segments: thrust 5767 N, stalled)
+            pf = finer.parameters(start, goal, hover, plan.duration)
+            xf = finer.project_feasible(x0, pf)
+            x_start = getattr(plan, "x0", None)
+            if xf is None and x_start is not None and x_start.size == finer.nx:
+                # the plan is too far out between the old instants (s37 on 14 segments:
+                # 1.3 out at the new ones): from the attempt's own start again, on the
+                # finer grid (the guess met every limit on the dense grid)
+                xf = finer.project_feasible(x_start, pf)
+            if xf is not None:
+                fp = finer.run(xf, start, goal, hover, plan.duration, "objective",
+                               deadline=deadline, method="fsqp",
+                               max_iter=min(FSQP_MAX_ITER, planner.problem.solver["max_iter"]))
+                warm = False
+        if fp is None:
+            lam2 = map_multipliers(finer, planner, lam) if warm else None
+            fp = finer.run(x0, start, goal, hover, plan.duration, plan.info["hessian"],
+                           lam=lam2, deadline=deadline, stall=True)
         fp.info["refined_warm"] = warm
         fp = finer.finish(fp, start, goal, hover, refine - 1, deadline)
         fp.info["solve_time_s"] += plan.info["solve_time_s"]
