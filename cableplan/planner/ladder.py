@@ -249,8 +249,8 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
         xf = x0 if planner.feasible(x0, p0) else planner.project_feasible(x0, p0)
         if xf is not None:
             L.attempt(f"{strategy}{'' if xf is x0 else ', projected'}, feasible SQP",
-                      planner, xf, "objective", max_iter=min(FSQP_MAX_ITER, prob.solver["max_iter"]),
-                      method="fsqp")
+                      planner, xf, "objective", method="fsqp",
+                      max_iter=min(FSQP_MAX_ITER, prob.solver["max_iter"]))
     L.attempt(f"{strategy}, {hess_user} Hessian", planner, x0, hess_user, max_iter=cap)
 
     # 2. the exact Hessian from the same guess

@@ -793,7 +793,6 @@ class Planner:
         plan = self._plan(out["x"], start, goal, T, info)
         plan.x = out["x"]
         plan.lam = out["lam"]
-        plan.x0 = np.asarray(x0, float)  # the refinement of a feasible SQP's plan may need it
         return plan
 
     def _row_bounds(self, rows):

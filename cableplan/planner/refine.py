@@ -53,17 +53,12 @@ def finish(planner, plan: Plan, start, goal, hover, refine: int, deadline=None) 
         fp = None
         if plan.info.get("method") == "feasible SQP":
             # a feasible SQP's plan is re-solved by it too, from the plan projected onto the
-            # finer grid's rows (the new instants' rows are the ones it breaks): IPOPT's
-            # warm re-solve of an anchored chain's plan left the equilibrium manifold (s37
-            # on 14 segments: thrust 5767 N, stalled)
-            pf = finer.parameters(start, goal, hover, plan.duration)
-            xf = finer.project_feasible(x0, pf)
-            x_start = getattr(plan, "x0", None)
-            if xf is None and x_start is not None and x_start.size == finer.nx:
-                # the plan is too far out between the old instants (s37 on 14 segments:
-                # 1.3 out at the new ones): from the attempt's own start again, on the
-                # finer grid (the guess met every limit on the dense grid)
-                xf = finer.project_feasible(x_start, pf)
+            # finer grid's rows (the new instants' rows are the ones it breaks)
+            # (when the projection fails, IPOPT's warm re-solve below: measured on generated
+            # s91, it solved in 16 iterations where the feasible SQP from the attempt's own
+            # start, projected onto the finer grid, ran out of its 150)
+            xf = finer.project_feasible(x0, finer.parameters(start, goal, hover,
+                                                             plan.duration))
             if xf is not None:
                 fp = finer.run(xf, start, goal, hover, plan.duration, "objective",
                                deadline=deadline, method="fsqp",
