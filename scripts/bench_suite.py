@@ -138,10 +138,13 @@ def markdown(meta, rows, groups) -> str:
          f"{meta['date']}, {meta['machine']}, planner of commit `{meta['commit']}`; "
          f"solver.time_limit {meta['limit']:g} s, solver.compile {meta['compile']}, one "
          "problem at a time, each in a fresh process"
-         + (" (the timed run is each problem's second: a first, untimed run compiled and "
-            "cached its derivative libraries)" if meta["compile"] else "") + ".", "",
+         + ((" (no untimed first run: `--no-warm`, the compile cache filled by earlier "
+             "runs; every timed run uses `compile: auto`, and one whose library was missing "
+             "is marked below)" if meta.get("no_warm") else
+             " (the timed run is each problem's second: a first, untimed run compiled and "
+             "cached its derivative libraries)") if meta["compile"] else "") + ".", "",
          "*solved*: verdict `solved` and a clean dense check (10x the collocation grid); "
-         "*optimal*: IPOPT converged (the rest are feasible plans returned at the time limit, "
+         "*optimal*: an attempt converged (the rest are feasible plans returned at the time limit, "
          "`optimal: false`).  *wall*: building the NLP and the guide plus the solve.  Every "
          "generated problem is feasible (a certified witness), so each other verdict is a "
          "planner failure; `infeasible` on one of them would be a wrong verdict.", "",
@@ -270,10 +273,10 @@ def main(argv=None) -> int:
     cmd = "python scripts/bench_suite.py" + (f" --seeds {a.seeds}" if a.seeds != 100 else "") \
         + (f" --seed-start {a.seed_start}" if a.seed_start else "") \
         + (f" --limit {a.limit:g}" if a.limit != 60 else "") \
-        + (" --compile" if a.compile else "")
+        + (" --compile" if a.compile else "") + (" --no-warm" if a.no_warm else "")
     meta = dict(date=datetime.now().strftime("%Y-%m-%d %H:%M"), commit=rob._commit(),
                 machine=f"{platform.machine()}, 2 cores (shared)", limit=a.limit,
-                compile=bool(a.compile), command=cmd)
+                compile=bool(a.compile), no_warm=bool(a.no_warm), command=cmd)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".json").write_text(json.dumps(dict(meta=meta, groups=groups, rows=rows),
                                                    indent=1, default=str))
