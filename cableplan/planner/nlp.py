@@ -63,8 +63,11 @@ SCREEN_ROUNDS = 3
 #: the initial point meets every row (``solver.feasible_sqp``).  An interior point leaves a
 #: feasible guess on its first steps, and on an anchored chain (derivative order 10-14) it
 #: did not come back (IPOPT's first step on s37: 1.5 cm in the control points, tension
-#: -0.2 N); measured from the same point (scripts/bench_feasible_sqp.py,
-#: results/feasible_sqp.md)
+#: -0.2 N).  The ladder with and without it: scripts/bench_feasible_sqp.py,
+#: results/feasible_sqp.md
+FSQP_OPTIONS = {"qpsol": "daqp", "qpsol_options": {"error_on_fail": False},
+                "hessian_approximation": "exact", "print_iteration": False,
+                "print_header": False, "print_status": False}
 #: its optimality tolerance (at least): with IPOPT's default 1e-8, s37 took 150 iterations to
 #: the optimum it reached in 24 at 1e-6
 FSQP_OPTIM_TOL = 1e-6
@@ -72,12 +75,10 @@ FSQP_OPTIM_TOL = 1e-6
 #: mostly 1-60, up to 110)
 FSQP_MAX_ITER = 150
 #: Gauss-Newton steps of the projection of an initial point onto the rows' feasible set
-#: (Planner.project_feasible) before the feasible SQP
+#: (Planner.project_feasible) before the feasible SQP, and how far inside (m of control-point
+#: motion along a row's gradient) it asks the violated and nearly active rows to come
 PROJECT_STEPS = 10
 PROJECT_PUSH_M = 1e-5
-FSQP_OPTIONS = {"qpsol": "daqp", "qpsol_options": {"error_on_fail": False},
-                "hessian_approximation": "exact", "print_iteration": False,
-                "print_header": False, "print_status": False}
 
 
 def resolve_segments(problem) -> tuple[int, int]:
