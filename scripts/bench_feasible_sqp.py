@@ -4,7 +4,8 @@ alone (``false``), on the generated suite and the shipped problems.
 Each problem is solved by ``Planner(problem).solve()`` in a fresh Python process per mode
 (scripts/bench_robustness.py's runner), the two modes alternating problem by problem so both
 see the same load, with ``solver.time_limit`` LIMIT and ``solver.compile: auto`` (the cached
-compiled derivatives of earlier runs; a run without them is flagged).  Recorded per run: the
+compiled derivatives of earlier runs; whether a run had them is recorded in OUT.json,
+``compiled``).  Recorded per run: the
 verdict, a clean dense check, whether an attempt converged (*optimal*), wall time (building the
 NLP and the guide plus the solve), iterations, the objective (each problem's own
 normalization: the snap term divided by its first guess's, the same guess in both modes) and

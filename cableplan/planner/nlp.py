@@ -356,7 +356,7 @@ class Planner:
         pp = self.nlp["p"]
         self.jac_g = ca.Function("nlp_jac_g", [X, pp], [self.derivs.g, self.derivs.jac],
                                  ["x", "p"], ["g", "jac_g_x"])
-        self.g_fun = ca.Function("nlp_g", [X, pp], [self.derivs.g])
+        self.g_fun = ca.Function("nlp_g", [X, pp], [self.derivs.g], ["x", "p"], ["g"])
         self._solvers = {}
         self._sqp = None
         self._fsqp = {}
@@ -471,7 +471,7 @@ class Planner:
             opts["hess_lag"] = ca.Function("nlp_hess_l", [X, Pp, lam_f, lam_g], [lam_f * H],
                                            ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
             if self.derivs.compiled:
-                opts["g"] = ca.Function("nlp_g", [X, Pp], [self.derivs.g], ["x", "p"], ["g"])
+                opts["g"] = self.g_fun
                 opts["jac_g"] = ca.Function("nlp_jac_g", [X, Pp], [self.derivs.jac],
                                             ["x", "p"], ["jac_g_x"])
             with quiet_stdout():
@@ -495,12 +495,15 @@ class Planner:
             self._proj = ca.conic("planner_projection", "daqp",
                                   {"h": ca.Sparsity.diag(self.nx), "a": J},
                                   {"error_on_fail": False})
+        from .callbacks import FEASIBLE_TOL
         x = np.asarray(x0, float).copy()
-        for _ in range(steps):
-            if self.feasible(x, p):
-                return x
+        for k in range(steps + 1):  # a step after each check but the last
             g, J = self.jac_g(x, p)
             g = np.asarray(g).ravel()
+            if np.all(self._margins_of(g) >= -FEASIBLE_TOL):
+                return x
+            if k == steps:
+                return None
             # rows scaled to unit gradients, so that DAQP's tolerances are in metres of motion
             # for every family (the body-rate rows' gradients are 1e3-1e4 times the others')
             norm = np.sqrt(np.asarray(ca.sum2(J * J)).ravel())
@@ -524,7 +527,6 @@ class Planner:
             if not np.all(np.isfinite(dx)):
                 return None
             x = x + dx
-        return x if self.feasible(x, p) else None
 
     @property
     def exact_hessian(self):
@@ -802,7 +804,10 @@ class Planner:
 
     def _margins(self, x, p) -> np.ndarray:
         """Every row's distance to its nearer bound at ``x`` (negative: violated)."""
-        g = np.asarray(self.g_fun(x, p)).ravel()
+        return self._margins_of(np.asarray(self.g_fun(x, p)).ravel())
+
+    def _margins_of(self, g) -> np.ndarray:
+        """Every row's distance to its nearer bound for the row values ``g``."""
         with np.errstate(invalid="ignore"):
             m = np.minimum(g - self.lbg, self.ubg - g)
         return np.where(np.isnan(m), -np.inf, m)
