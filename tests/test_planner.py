@@ -479,6 +479,27 @@ def test_c3_obstacles():
     assert np.all(np.abs(y[near]) < 0.85 - 0.1)
 
 
+#: close variants of the shipped problems that a user brought (shipped as problems): an
+#: anchored chain of order 12 moved sideways; a thin cylinder right under a low cable point; c1
+#: with a sphere at its lowest point's height, mid-route.  Before the quasi-static guess, the
+#: front end and the ladder, the first two ended in exit 3 with a figure from a diverged
+#: iterate and the third took 229 iterations.
+USER_VARIANTS = ("a7_sideways", "c3_thin_cylinder", "c1_sphere_low")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", USER_VARIANTS)
+def test_user_variants_are_solved_within_every_limit(name):
+    prob, _, plan = solved(name)
+    assert plan.success and plan.info["verdict"] == "solved", plan.status
+    assert all(plan.info["check"][f] == 0.0 for f in FAMILIES), plan.info["check"]
+    rep = assert_limits(prob, plan)
+    S = rep["S"]
+    for i, key in ((0, "start"), (-1, "goal")):
+        for nm, p in robots_at(S, prob.system, i).items():
+            np.testing.assert_allclose(p, getattr(prob, key)["robots"][nm], atol=1e-6)
+
+
 @pytest.mark.slow
 def test_c1_min_time():
     from cableplan.planner.initial_guess import ruckig_guess
