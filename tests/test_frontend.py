@@ -132,6 +132,63 @@ def test_blocked_problem_starts_from_the_detour_and_solves():
     assert min(_clearance(prob, P) for P in S["p"]) >= -1e-6
 
 
+def test_the_taut_search_also_clears_the_sphere(blocked):
+    """``taut``: OMPL's simplification and the elastic band on each try, a valid path too
+    (checked here as the shortcut path is), at more states checked."""
+    prob, R0, R1, res = blocked
+    taut = frontend.search(prob, R0, R1, time_limit=10.0, seed=0, taut=True)
+    assert taut["status"] == "found", taut
+    np.testing.assert_allclose(taut["path"][[0, -1]], [R0, R1])
+    for R in frontend.resample(taut["path"], 0.01):
+        P = equilibrium_from_robots(prob.system, {"cf1": R[0], "cf2": R[1]}, None)
+        assert _clearance(prob, P) >= 0.0
+    assert taut["checks"] > res["checks"]
+
+
+def test_shortcut_drops_only_what_a_valid_motion_skips(blocked):
+    """Collinear vertices in free space go; the vertices kept are the input's, in order, and
+    each motion between two kept ones is valid; a blocked chord is not taken."""
+    prob, R0, R1, _ = blocked
+    chk = RestChecker(prob, 1.0)
+    A = np.array([[0.0, -0.2, 1.0], [0.0, 0.2, 1.0]])
+    B = A + np.array([0.0, 0.0, 0.3])  # straight up, nothing in the way
+    line = A[None] + np.linspace(0, 1, 7)[:, None, None] * (B - A)[None]
+    np.testing.assert_array_equal(frontend.shortcut(chk, line), line[[0, -1]])
+    # through the sphere's height, round it over the top: the chord start-goal is blocked
+    top = 0.5 * (R0 + R1) + np.array([0.0, 0.0, 0.45])
+    via = np.stack([R0, R0 + [0, 0, 0.45], top, R1 + [0, 0, 0.45], R1])
+    assert all(frontend._motion_valid(chk, via[i], via[i + 1]) for i in range(4))
+    out = frontend.shortcut(chk, via)
+    assert 2 < len(out) < len(via)
+    idx = [int(np.flatnonzero((via == v).all(axis=(1, 2)))[0]) for v in out]
+    assert idx == sorted(idx) and idx[0] == 0 and idx[-1] == 4
+    assert all(frontend._motion_valid(chk, out[i], out[i + 1]) for i in range(len(out) - 1))
+    assert not frontend._motion_valid(chk, R0, R1)
+
+
+def test_the_guide_falls_back_to_the_taut_detour(monkeypatch):
+    """The shortcut path's guess on the base B-spline breaking a limit (made to, here), the
+    cold solve starts from the taut path; a clean guess keeps the shortcut path."""
+    from cableplan.planner.guide import Guide
+    pl = Planner(parse_problem(dict(C1_BLOCKED, solver={"compile": False})))
+    start, goal, _ = pl._boundaries(None, None)
+    args = (pl.degree, pl.segments, pl.K, 5.0, pl.N)
+    assert pl.guide.primary.kind == "detour" and not pl.guide.primary.taut  # a clean guess
+    real = Guide.guess
+
+    def guess(self, motion, basis, order, duration, samples):
+        C, score, how = real(self, motion, basis, order, duration, samples)
+        return C, (score if motion.taut else 1.0), how
+
+    monkeypatch.setattr(Guide, "guess", guess)
+    g = Guide(pl.problem, start, goal)
+    assert g.blocked
+    m = g.detour(*args)
+    assert m is not None and m.taut
+    assert [s for s, _, _ in g.log if s.startswith("front end")] == \
+        ["front end (seed 0)", "front end (seed 0, taut)"]
+
+
 def test_warm_start_memory_is_the_nearest_solved_shape(monkeypatch):
     """The statics' warm start comes from the remembered configuration nearest in the largest
     coordinate (brute force here), among the newest ones once the memory wrapped."""

@@ -15,9 +15,16 @@ so does this one:
   the robots' limits, robots keep their separation and stay above the floor;
 * motions are checked at a fine resolution (about 1 cm of robot motion), each state's statics
   warm-started from the last (continuation along the motion);
-* OMPL's RRT-Connect (bidirectional, fast in high dimension) finds a path, OMPL's path simplifier
-  shortcuts it; the corners are then rounded by a moving average and the rounded path is checked
-  again (rounding less when it fails).
+* OMPL's RRT-Connect (bidirectional, fast in high dimension) finds a path, :func:`shortcut`
+  drops the vertices a straight valid motion can skip; the corners are then rounded by a moving
+  average and the rounded path is checked again (rounding less when it fails).  By default the
+  path is *not* pulled taut: on the 48 generated obstacle problems solved within seconds,
+  OMPL's simplifier and the elastic band (:func:`tighten`, ``taut=True``) tripled the front
+  end's time (median 1.07 s against 0.35 s), and the plans the NLP made from the taut paths,
+  which hug the obstacles' margins round sharp bends, had a median 2.2x the objective of the
+  plans from the shortcut paths (42 of 48 lower by more than 5 %, 6 higher).  The taut path
+  is the fallback (:meth:`.guide.Guide.detour`): c3_thin_cylinder's shortcut path swings
+  wide round the pole, and only its taut path gives a plan.
 
 The TRIES tries run in forked child processes, as many at once as this process has cores,
 each with a fixed seed, so the result does not depend on what ran before in the same process
@@ -38,11 +45,11 @@ import numpy as np
 
 from .rest_check import RestChecker
 
-__all__ = ["available", "search", "smooth_path", "path_violation", "SearchResult"]
+__all__ = ["available", "search", "shortcut", "smooth_path", "path_violation", "SearchResult"]
 
 log = logging.getLogger("cableplan")
 
-#: independent RRT-Connect searches; the shortest taut path wins (one search's detour can
+#: independent RRT-Connect searches; the shortest path wins (one search's detour can
 #: loop round an anchor where another lifts the cable over the obstacle); the searches stop
 #: early once one path is as short as any can be (measured on generated problems: half of
 #: them, each try 1-3 s of statics checks)
@@ -50,11 +57,14 @@ TRIES = 3
 #: the searches' budgets are work, not time: states checked, at CHECK_S seconds each (about
 #: one statics solve and its limits on the 2-core benchmark machine), so a problem gets the
 #: same path on a loaded machine as on an idle one (with time limits alone, OMPL's
-#: simplification stopped at 1 s after 1,000-1,300 checks here, earlier under load, and the
-#: path, hence the plan, depended on the load).  Time limits of SAFETY x the budgets' nominal
+#: simplifier, used before :func:`shortcut`, stopped at 1 s after 1,000-1,300 checks here,
+#: earlier under load, and the path, hence the plan, depended on the load).  Time limits of SAFETY x the budgets' nominal
 #: time remain as a backstop; a search stopped by one says so (``stopped_by_time``).
 CHECK_S = 1e-3
 SAFETY = 4.0
+#: a taut search's OMPL simplification budget (s of checks; measured, it converges within
+#: 700-1,300 checks on the generated suite's obstacle problems)
+TAUT_SIMPLIFY_S = 2.0
 RESOLUTION = 0.025  # m of robot motion between the states checked along a motion (the
 # smoothed path is checked again every centimetre)
 
@@ -135,7 +145,8 @@ class _Search:
     """One search problem set up for OMPL: the space, the validity checker (with its memory
     of decided states and solved shapes), start and goal; :meth:`attempt` runs one try."""
 
-    def __init__(self, problem, R0, R1, seed, scale, kind="formation", planner="RRTConnect"):
+    def __init__(self, problem, R0, R1, seed, scale, kind="formation", planner="RRTConnect",
+                 taut=False):
         from ompl import base as ob
         from ompl import geometric as og
         from ompl import util as ou
@@ -181,6 +192,7 @@ class _Search:
         self.planner = f"RRTConnect ({kind} space, {dim}-D)"
         self.bound = _bound(R0, R1)
         self.tries = 0
+        self.taut = taut
         self.stopped_by_time = False
 
     def budget(self, seconds: float):
@@ -202,9 +214,10 @@ class _Search:
         self._done = done  # kept alive while OMPL holds the condition
         return ob.PlannerTerminationCondition(done)
 
-    def attempt(self, time_limit: float, simplify_s: float):
+    def attempt(self, time_limit: float):
         """(length, path) of one RRT-Connect try (a budget of ``time_limit`` s of checks, see
-        CHECK_S), simplified by OMPL (``simplify_s`` s of checks) and pulled taut, or None."""
+        CHECK_S), its vertices shortcut (:func:`shortcut`), or None.  ``taut``: simplified by
+        OMPL and pulled taut (:func:`tighten`) instead."""
         ssu = self.ssu
         if self.tries:
             ssu.clear()  # another tree from the same (seeded) random stream
@@ -212,12 +225,14 @@ class _Search:
         solved = ssu.solve(self.budget(max(time_limit, 0.2)))
         if not (bool(solved) and ssu.haveExactSolutionPath()):
             return None
-        ssu.simplifySolution(self.budget(simplify_s))
+        if self.taut:
+            ssu.simplifySolution(self.budget(TAUT_SIMPLIFY_S))
         p = ssu.getSolutionPath()
         dim = self.dim
         qs = [[p.getState(i)[j] for j in range(dim)] for i in range(p.getStateCount())]
         del p
-        path = tighten(self.checker, np.array([self.space_def.robots(q) for q in qs]))
+        P = np.array([self.space_def.robots(q) for q in qs])
+        path = tighten(self.checker, P) if self.taut else shortcut(self.checker, P)
         return float(np.abs(np.diff(path, axis=0)).max(axis=(1, 2)).sum()), path
 
 
@@ -247,13 +262,13 @@ def _result(planner: str, bound: float, found: dict, time_s: float,
 
 
 def _search_inprocess(problem, R0, R1, time_limit, seed, scale, kind="formation",
-                      planner="RRTConnect"):
+                      planner="RRTConnect", taut=False):
     """The TRIES tries one after another in this process (one random stream)."""
     t0 = time.perf_counter()
-    sr = _Search(problem, R0, R1, int(seed) + 1, scale, kind, planner)
+    sr = _Search(problem, R0, R1, int(seed) + 1, scale, kind, planner, taut)
     found = {}
     for k in range(TRIES):
-        found[k] = sr.attempt(_try_s(time_limit), _simplify_s(time_limit))
+        found[k] = sr.attempt(_try_s(time_limit))
         if _at_bound(found[k], sr.bound):
             break  # as short as any path can be: another try could only tie
     res = _result(sr.planner, sr.bound, found, time.perf_counter() - t0, sr.checker.calls)
@@ -274,18 +289,12 @@ def _try_s(time_limit: float) -> float:
     return 0.5 * time_limit
 
 
-def _simplify_s(time_limit: float) -> float:
-    """The simplification's budget (s of checks): measured, it converges within 700-1,300
-    checks on the generated suite's obstacle problems."""
-    return min(2.0, 0.4 * time_limit)
-
-
-def _child_try(conn, args, k, time_limit, simplify_s):
+def _child_try(conn, args, k, time_limit):
     """One try in a forked process; sends (length, path) or None, and the states checked."""
     try:
-        problem, R0, R1, seed, scale, kind = args
-        sr = _Search(problem, R0, R1, _try_seed(seed, k), scale, kind)
-        conn.send(("ok", sr.attempt(time_limit, simplify_s), sr.checker.calls, sr.planner,
+        problem, R0, R1, seed, scale, kind, taut = args
+        sr = _Search(problem, R0, R1, _try_seed(seed, k), scale, kind, taut=taut)
+        conn.send(("ok", sr.attempt(time_limit), sr.checker.calls, sr.planner,
                    sr.stopped_by_time))
     except Exception as exc:  # report, never hang the parent
         conn.send(("error", str(exc), 0, "RRTConnect", False))
@@ -302,17 +311,17 @@ def workers() -> int:
     return max(1, min(TRIES, n))
 
 
-def _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind):
+def _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind, taut=False):
     """The TRIES tries in forked processes, ``workers()`` at a time, each with its own seed.
 
     The result is the one the tries would give one after another: the shortest path, ties
     to the earliest try; once a try reaches the bound and every earlier try has finished,
     the later ones are stopped (they could only tie).  Each try gets the same budget of
-    states checked (:func:`_try_s`, :func:`_simplify_s`) whatever the number of cores."""
+    states checked (:func:`_try_s`) whatever the number of cores."""
     t0 = time.perf_counter()
     nw = workers()
     per_try = _try_s(time_limit)
-    args = (problem, R0, R1, seed, scale, kind)
+    args = (problem, R0, R1, seed, scale, kind, taut)
     bound = _bound(R0, R1)
     running, found, checks = {}, {}, 0
     nxt = 0
@@ -327,13 +336,13 @@ def _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind):
 
     planner, error, by_time = None, None, False
     # a hung try is given up after the backstop time of every round of tries, and 30 s more
-    wait_until = t0 + int(np.ceil(TRIES / nw)) * SAFETY * (per_try + _simplify_s(time_limit)) \
+    wait_until = t0 + int(np.ceil(TRIES / nw)) * SAFETY * (per_try + (TAUT_SIMPLIFY_S if taut else 0.0)) \
         + 30.0
     while True:
         while len(running) < nw and nxt < TRIES:
             a, b = ctx.Pipe(duplex=False)
             proc = ctx.Process(target=_child_try, daemon=True,
-                               args=(b, args, nxt, per_try, _simplify_s(time_limit)))
+                               args=(b, args, nxt, per_try))
             proc.start()
             b.close()
             running[a] = (nxt, proc)
@@ -373,15 +382,27 @@ def _motion_valid(checker, A, B, step=RESOLUTION) -> bool:
     return all(checker.valid(A + (B - A) * (k / n)) for k in range(1, n + 1))
 
 
+def shortcut(checker, path: np.ndarray) -> np.ndarray:
+    """The vertices of a valid path (M, nR, 3) that a straight valid motion cannot skip:
+    from each kept vertex, the farthest later vertex it reaches directly (checked every
+    RESOLUTION), greedily.  Deterministic; the path stays in its homotopy class."""
+    keep, i = [0], 0
+    while i < len(path) - 1:
+        j = len(path) - 1
+        while j > i + 1 and not _motion_valid(checker, path[i], path[j]):
+            j -= 1
+        keep.append(j)
+        i = j
+    return path[keep]
+
+
 def tighten(checker, path: np.ndarray, vertices: int = 16, rounds: int = 12) -> np.ndarray:
     """Pull a valid path (M, nR, 3) taut, as an elastic band: resampled to ``vertices``
     vertices, each interior vertex moved toward its neighbours' midpoint by the largest of 1,
     1/2, 1/4, 1/8 of the way that keeps the vertex and both its motions valid, ``rounds``
-    times.  The path stays in its homotopy class (it never
-    jumps an obstacle) and comes out about as short as that class allows: RRT-Connect's
-    detours are valid but far from taut (measured: c1 round a sphere at the cable's height,
-    the centroid 0.34 m aside, where 0.13 m of lift was enough), and the NLP's iterations grow
-    with the distance of its guess from the optimum."""
+    times.  The path stays in its homotopy class (it never jumps an obstacle) and comes out
+    about as short as that class allows (measured: c1 round a sphere at the cable's height,
+    RRT-Connect's centroid 0.34 m aside, where 0.13 m of lift was enough)."""
     P = resample(path, max(np.abs(path[-1] - path[0]).max(), 1e-3) / (vertices - 1))
     if len(P) < 3:
         return P
@@ -404,14 +425,15 @@ def tighten(checker, path: np.ndarray, vertices: int = 16, rounds: int = 12) -> 
 
 
 def search(problem, R0, R1, time_limit: float = 5.0, seed: int = 0,
-           scale: float = 1.0, kind: str = "formation") -> SearchResult:
+           scale: float = 1.0, kind: str = "formation", taut: bool = False) -> SearchResult:
     """A collision-free path of robot configurations from R0 to R1 ((nR, 3) each).
 
     ``kind``: the search space (see :class:`_Space`: ``formation`` 4-D, ``robots`` 3 nR-D).
-    ``scale`` scales the margins of :class:`RestChecker`.  Returns a :class:`SearchResult`;
+    ``scale`` scales the margins of :class:`RestChecker`.  ``taut``: each try's path
+    simplified by OMPL and pulled taut (:func:`tighten`), at about 3x the checks, instead of
+    only shortcut (:func:`shortcut`).  Returns a :class:`SearchResult`;
     ``path`` is None when OMPL is missing or no path was found.  ``time_limit`` sets the
-    budgets of work (see CHECK_S: a try's RRT-Connect half of it, its simplification 0.4 of
-    it, at most 2 s), not a wall-clock limit: the result does not depend on the load unless a
+    budgets of work (see CHECK_S: a try's RRT-Connect half of it), not a wall-clock limit: the result does not depend on the load unless a
     backstop time limit stopped a try (``stopped_by_time``).
     """
     if not available():
@@ -423,8 +445,8 @@ def search(problem, R0, R1, time_limit: float = 5.0, seed: int = 0,
     except ValueError:
         ctx = None
     if ctx is None or mp.current_process().daemon:  # (a pool's worker may not fork)
-        return _search_inprocess(problem, R0, R1, time_limit, seed, scale, kind)
-    return _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind)
+        return _search_inprocess(problem, R0, R1, time_limit, seed, scale, kind, taut=taut)
+    return _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind, taut)
 
 
 def resample(path: np.ndarray, step: float) -> np.ndarray:

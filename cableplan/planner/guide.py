@@ -89,25 +89,27 @@ class Guide:
                          "clear"))
 
     def motion(self, kind: str = "straight", seed: int = 0, time_limit: float = 5.0):
-        """The straight motion, or a detour from the front end (None when it finds none)."""
+        """The straight motion, or a detour from the front end (None when it finds none):
+        ``detour`` the searches' shortest path shortcut, ``taut`` pulled taut (see
+        :func:`.frontend.search`; another seed's detour is always taut)."""
         key = (kind, seed)
         if key in self._motions:
             return self._motions[key]
         if kind == "straight":
             m = self.straight
         else:
-            m = self._detour(seed, time_limit)
+            m = self._detour(seed, time_limit, taut=kind == "taut" or seed != 0)
         self._motions[key] = m
         return m
 
-    def _detour(self, seed, time_limit):
+    def _detour(self, seed, time_limit, taut):
         t = time.perf_counter()
         res = frontend.search(self.problem, self.R0, self.R1, time_limit=time_limit,
                               seed=seed, scale=1.0 + 0.5 * seed,
-                              kind="formation" if seed == 0 else "robots")
+                              kind="formation" if seed == 0 else "robots", taut=taut)
         if res["path"] is None and seed == 0:
             res = frontend.search(self.problem, self.R0, self.R1, time_limit=time_limit,
-                                  seed=seed, scale=1.0, kind="robots")
+                                  seed=seed, scale=1.0, kind="robots", taut=taut)
         note = f"{res['status']} by {res.get('planner')} ({res.get('checks', 0)} states checked)"
         if res.get("stopped_by_time"):
             note += "; a try stopped at its backstop time limit (the path may depend on the load)"
@@ -125,14 +127,28 @@ class Guide:
             else:
                 path = frontend.resample(path, 0.01)
                 note += "; corners kept"
-        self.log.append((f"front end (seed {seed})", time.perf_counter() - t, note))
+        self.log.append((f"front end (seed {seed}{', taut' if taut else ''})",
+                         time.perf_counter() - t, note))
         if self.progress:
             import sys
             print(f"  front end: {note}, {time.perf_counter() - t:.2f} s", file=sys.stderr,
                   flush=True)
         if path is None:
             return None
-        return Motion(self.problem, self.P0, self.P1, via=path)
+        m = Motion(self.problem, self.P0, self.P1, via=path)
+        m.taut = taut
+        return m
+
+    def detour(self, degree: int, segments: int, order: int, duration: float, samples: int):
+        """The detour a cold solve starts from: the shortcut path, or the taut one when the
+        shortcut path's guess on the base B-spline breaks a limit (measured: c3_thin_cylinder's
+        shortcut path, a wide swing round the pole, fitted with a 92 mm robot error and no
+        plan; its taut path solves in 33 iterations).  None when the front end finds none."""
+        m = self.motion("detour")
+        if m is not None and self.guess(m, BSplineBasis(degree, segments), order, duration,
+                                        samples)[1] <= 0.0:
+            return m
+        return self.motion("taut") or m
 
     def guess(self, motion: Motion, basis, order: int, duration: float, samples: int):
         """(control points, violation score, how) of the guess along ``motion`` in ``basis``:

@@ -177,8 +177,10 @@ class _Ladder:
 
 
 def _motion_strategy(motion) -> str:
-    return ("quasi-static, detour (front end)" if motion.kind == "detour"
-            else "quasi-static, straight")
+    if motion.kind != "detour":
+        return "quasi-static, straight"
+    return "quasi-static, taut detour (front end)" if motion.taut else \
+        "quasi-static, detour (front end)"
 
 
 def primary_guess(planner, start, goal, T, initial=None):
@@ -271,6 +273,13 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
                     L.attempt(f"{_motion_strategy(det)} ({how}), exact Hessian", planner,
                               planner._pack(C, T), "exact")
         elif motion.kind == "detour" and guide.straight is not None:
+            if not motion.taut and L.solved is None and L.remaining() > 0:
+                det = guide.motion("taut")  # the shortcut path's plan failed: the taut one
+                if det is not None:
+                    C, _, how = guide.guess(det, planner.basis, planner.K, T, planner.N)
+                    L.note_guess(_motion_strategy(det), planner, C)
+                    L.attempt(f"{_motion_strategy(det)} ({how}), {hess_user} Hessian",
+                              planner, planner._pack(C, T), hess_user, max_iter=cap)
             C, _, _ = guide.guess(guide.straight, planner.basis, planner.K, T, planner.N)
             L.note_guess("quasi-static, straight through", planner, C)
             L.attempt(f"quasi-static, straight through, {hess_user} Hessian", planner,

@@ -181,11 +181,12 @@ class Planner:
         start, goal, _ = self._boundaries(None, None)
         self.guide = Guide(prob, start, goal, progress=self.progress)
         motion = self.guide.motion("straight")
-        if self.guide.blocked and prob.solver["init"] != "straight":
-            motion = self.guide.motion("detour") or motion
         T = prob.duration
         if T is None:  # free duration: the init method's estimate
             T = float(np.clip(self._timing(start, goal, None)[0], *prob.duration_bounds))
+        if self.guide.blocked and prob.solver["init"] != "straight":
+            motion = self.guide.detour(self.degree, self.segments, self.K, T,
+                                       int(prob.solver["samples"])) or motion
         seg, _ = self.guide.choose_segments(motion, self.K, self.degree, self.segments, T,
                                             int(prob.solver["samples"]))
         self.segments = max(self.segments, seg)

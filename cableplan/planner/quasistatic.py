@@ -86,6 +86,7 @@ class Motion:
         d = self.P1 - self.P0
         self.translation = self.via is None and bool(np.abs(d - d.mean(axis=0)).max() <= 1e-9)
         self.kind = "detour" if self.via is not None else "straight"
+        self.taut = False  # a front end's path pulled taut (set by the Guide)
         self.rigid = self.translation  # every rest shape a translation of the start's
         if self.translation:
             self._spline = None
