@@ -39,8 +39,13 @@ def test_screened_solve_meets_every_row_at_the_full_optimum():
     # the rows left out are met too (with IPOPT's tolerance): a point of the whole NLP
     assert m_scr.min() > -1e-6, m_scr.min()
     assert m_full.min() > -1e-6
-    # ... and the same local optimum as the solve with every row
-    assert scr.info["objective"] == pytest.approx(full.info["objective"], rel=1e-3)
+    # ... and a local optimum of the whole NLP: the solve with every row, started there, stays
+    # (it need not be the full solve's: from the front end's shortcut detour the two reach
+    # 0.1897 and 0.1843; from the taut detour the front end gave before, the same optimum)
+    start, goal, hover, T, _, _ = first_point(pl)
+    again = pl.run(scr.x, start, goal, hover, T, "objective", max_iter=100, screen=False)
+    assert again.info["ipopt_success"], again.status
+    assert again.info["objective"] == pytest.approx(scr.info["objective"], rel=1e-3)
 
 
 def test_rows_left_out_come_back_when_the_plan_nears_them(monkeypatch):
