@@ -58,8 +58,9 @@ TRIES = 3
 #: one statics solve and its limits on the 2-core benchmark machine), so a problem gets the
 #: same path on a loaded machine as on an idle one (with time limits alone, OMPL's
 #: simplifier, used before :func:`shortcut`, stopped at 1 s after 1,000-1,300 checks here,
-#: earlier under load, and the path, hence the plan, depended on the load).  Time limits of SAFETY x the budgets' nominal
-#: time remain as a backstop; a search stopped by one says so (``stopped_by_time``).
+#: earlier under load, and the path, hence the plan, depended on the load).  Time limits of
+#: SAFETY x the budgets' nominal time remain as a backstop; a search stopped by one says so
+#: (``stopped_by_time``).
 CHECK_S = 1e-3
 SAFETY = 4.0
 #: a taut search's OMPL simplification budget (s of checks; measured, it converges within
@@ -336,7 +337,8 @@ def _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind, taut=F
 
     planner, error, by_time = None, None, False
     # a hung try is given up after the backstop time of every round of tries, and 30 s more
-    wait_until = t0 + int(np.ceil(TRIES / nw)) * SAFETY * (per_try + (TAUT_SIMPLIFY_S if taut else 0.0)) \
+    polish = TAUT_SIMPLIFY_S if taut else 0.0
+    wait_until = t0 + int(np.ceil(TRIES / nw)) * SAFETY * (per_try + polish) \
         + 30.0
     while True:
         while len(running) < nw and nxt < TRIES:
@@ -433,7 +435,8 @@ def search(problem, R0, R1, time_limit: float = 5.0, seed: int = 0,
     simplified by OMPL and pulled taut (:func:`tighten`), at about 3x the checks, instead of
     only shortcut (:func:`shortcut`).  Returns a :class:`SearchResult`;
     ``path`` is None when OMPL is missing or no path was found.  ``time_limit`` sets the
-    budgets of work (see CHECK_S: a try's RRT-Connect half of it), not a wall-clock limit: the result does not depend on the load unless a
+    budgets of work (see CHECK_S: a try's RRT-Connect half of it; a taut try's simplification
+    TAUT_SIMPLIFY_S), not a wall-clock limit: the result does not depend on the load unless a
     backstop time limit stopped a try (``stopped_by_time``).
     """
     if not available():
