@@ -135,9 +135,7 @@ class Guide:
                   flush=True)
         if path is None:
             return None
-        m = Motion(self.problem, self.P0, self.P1, via=path)
-        m.taut = taut
-        return m
+        return Motion(self.problem, self.P0, self.P1, via=path, taut=taut)
 
     def detour(self, degree: int, segments: int, order: int, duration: float, samples: int):
         """The detour a cold solve starts from: the shortcut path, or the taut one when the

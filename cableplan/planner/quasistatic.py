@@ -74,9 +74,10 @@ class Motion:
     P0, P1 : (n, 3) start and goal rest shapes.
     via : (M, nR, 3) robot configurations from start to goal (a front end's path, ends
         included), or None for the straight motion.
+    taut : ``via`` is a front end's path pulled taut (see :func:`.frontend.search`).
     """
 
-    def __init__(self, problem, P0: np.ndarray, P1: np.ndarray, via=None):
+    def __init__(self, problem, P0: np.ndarray, P1: np.ndarray, via=None, taut=False):
         self.problem = problem
         self.system = problem.system
         self.P0, self.P1 = np.asarray(P0, float), np.asarray(P1, float)
@@ -86,7 +87,7 @@ class Motion:
         d = self.P1 - self.P0
         self.translation = self.via is None and bool(np.abs(d - d.mean(axis=0)).max() <= 1e-9)
         self.kind = "detour" if self.via is not None else "straight"
-        self.taut = False  # a front end's path pulled taut (set by the Guide)
+        self.taut = bool(taut)
         self.rigid = self.translation  # every rest shape a translation of the start's
         if self.translation:
             self._spline = None

@@ -170,8 +170,8 @@ class RestChecker:
 
         Remembered per configuration (bitwise): a search checks a quarter of its states more
         than once (measured: 1,695 of 6,522 on a generated free-end problem; OMPL checks a
-        motion's end state again as a tree node), and a repeat is answered as first decided.  ``calls`` counts the states
-        decided, ``repeats`` the answers from memory."""
+        motion's end state again as a tree node), and a repeat is answered as first decided.
+        ``calls`` counts the states decided, ``repeats`` the answers from memory."""
         R = np.asarray(R, float)
         key = R.tobytes()
         known = self._decided.get(key)
