@@ -8,6 +8,10 @@ by a hash of the generated code, the flags and the CasADi version: only the firs
 code pays the compiler.  Writes are atomic (temporary file + rename), so concurrent runs are safe.
 The compiler can also run in the background (``wait=False``): the caller goes on with the
 virtual machine, and a later run (or a later solve of the same planner) picks the library up.
+``CABLEPLAN_BACKGROUND_COMPILE=0`` turns the background compiler off: the caller stays on the
+virtual machine (cached libraries are still used; ``wait=True`` still compiles), for machines
+where every run starts with an empty cache and gcc would only compete with the run itself
+(a CI job, the test suite).
 """
 from __future__ import annotations
 
@@ -25,7 +29,7 @@ from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["cache_dir", "compiler", "compile_functions", "building"]
+__all__ = ["cache_dir", "compiler", "compile_functions", "building", "background_allowed"]
 
 log = logging.getLogger("cableplan")
 
@@ -39,6 +43,13 @@ def cache_dir() -> Path:
         return Path(env).expanduser().resolve()
     xdg = os.environ.get("XDG_CACHE_HOME")
     return ((Path(xdg).expanduser() if xdg else Path.home() / ".cache") / "cableplan").resolve()
+
+
+def background_allowed() -> bool:
+    """Whether ``wait=False`` may start gcc in the background (CABLEPLAN_BACKGROUND_COMPILE
+    unset, or anything but 0/false/no/off)."""
+    v = os.environ.get("CABLEPLAN_BACKGROUND_COMPILE", "1").strip().lower()
+    return v not in ("0", "false", "no", "off")
 
 
 def compiler() -> str | None:
@@ -109,6 +120,8 @@ def compile_functions(name: str, functions, on_compile=None, wait: bool = True,
             if not wait and failed.is_file():
                 raise RuntimeError(f"an earlier background compile failed: see {failed} "
                                    "(delete it to try again)")
+            if not wait and not background_allowed():
+                return {"library": path, "pending": True}
             if code is None:
                 functions = functions() if callable(functions) else functions
                 code = _generate(functions)

@@ -17,6 +17,7 @@ the documented contract (docs/), not from cableplan's internals:
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -24,6 +25,12 @@ import pytest
 
 from cableplan import Anchor, CableSystem, FlatMap, Robot
 from cableplan.equilibrium import equilibrium_from_robots
+
+# compile: auto never starts gcc in the background during the tests (their own processes and
+# the CLI's subprocesses inherit this): with an empty cache (a CI machine) the background
+# builds of every topology the tests touch compete with the tests and none of them waits for
+# its library; the tests of the background compiler itself set it back to 1
+os.environ.setdefault("CABLEPLAN_BACKGROUND_COMPILE", "0")
 
 G = 9.81
 

@@ -48,7 +48,8 @@ def test_compile_then_reuse_without_building(cache):
     assert other["library"] != lib["library"]
 
 
-def test_background_compile(cache):
+def test_background_compile(cache, monkeypatch):
+    monkeypatch.setenv("CABLEPLAN_BACKGROUND_COMPILE", "1")
     out = compiled.compile_functions("t", _functions, key="bg", names=["tiny_sq"], wait=False)
     assert out["pending"]
     lib = compiled.Path(out["library"])
@@ -63,7 +64,28 @@ def test_background_compile(cache):
     assert sorted(p.name for p in cache.iterdir()) == [out["library"].split("/")[-1]]
 
 
+def test_background_compile_can_be_turned_off(cache, monkeypatch):
+    """CABLEPLAN_BACKGROUND_COMPILE=0: wait=False starts no compiler (nothing appears in the
+    cache, no lock), the caller stays on the virtual machine; a cached library is still used
+    and wait=True still compiles."""
+    monkeypatch.setenv("CABLEPLAN_BACKGROUND_COMPILE", "0")
+    assert not compiled.background_allowed()
+    out = compiled.compile_functions("t", _functions, key="off", names=["tiny_sq"], wait=False)
+    assert out["pending"]
+    time.sleep(1.0)
+    assert list(cache.iterdir()) == [] and not compiled.building(compiled.Path(out["library"]))
+    now = compiled.compile_functions("t", _functions, key="off", names=["tiny_sq"])
+    assert now["library"] == out["library"]
+    again = compiled.compile_functions("t", _functions, key="off", names=["tiny_sq"], wait=False)
+    assert "pending" not in again and float(again["tiny_sq"]([1, 0, 0])) == pytest.approx(
+        1 + np.sin(1.0))
+    for v in ("1", "yes", ""):
+        monkeypatch.setenv("CABLEPLAN_BACKGROUND_COMPILE", v)
+        assert compiled.background_allowed()
+
+
 def test_failed_background_compile_is_not_retried(cache, monkeypatch):
+    monkeypatch.setenv("CABLEPLAN_BACKGROUND_COMPILE", "1")
     monkeypatch.setenv("CC", "false")  # a "compiler" that always fails
     out = compiled.compile_functions("t", _functions, key="fail", names=["tiny_sq"],
                                      wait=False)

@@ -28,7 +28,8 @@ def _report(tag, res):
     return ke, ce
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("seed", [0, pytest.param(1, marks=pytest.mark.extended),
+                                  pytest.param(2, marks=pytest.mark.extended)])
 def test_table1_60s_1mm(seed):
     rec = I.synthesize(TABLE1, duration=60.0, rate=100.0, noise=1e-3, seed=seed)
     res = I.identify(rec.to_data(), MASS, REST)

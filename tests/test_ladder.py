@@ -232,6 +232,7 @@ def test_fallback_planners_never_wait_for_gcc(tmp_path, monkeypatch):
     pl = Planner(parse_problem(d))
     assert pl.derivs.compiled
     monkeypatch.setenv("CABLEPLAN_CACHE", str(tmp_path))  # an empty cache: nothing is built
+    monkeypatch.setenv("CABLEPLAN_BACKGROUND_COMPILE", "1")
     t0 = time.monotonic()
     more = fallback_planner(pl, segments=pl.segments + 8)
     finer = fallback_planner(pl, samples=2 * pl.N, segments=pl.segments)

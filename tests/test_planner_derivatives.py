@@ -155,6 +155,7 @@ def test_auto_compiles_in_the_background_and_switches(tmp_path, monkeypatch):
     import time
 
     monkeypatch.setenv("CABLEPLAN_CACHE", str(tmp_path))
+    monkeypatch.setenv("CABLEPLAN_BACKGROUND_COMPILE", "1")
     pl = Planner(load_problem(ROOT / "problems" / "c1_rest_to_rest.yaml"))
     assert pl.problem.solver["compile"] == "auto"
     assert pl.derivs.pending and not pl.derivs.compiled
@@ -213,7 +214,7 @@ def _lagrangian_hessian_ad(pl):
     ("c1_rest_to_rest", {"formation": 2.0, "thrust": 0.5}, False),
     ("a1_circle", {"thrust": 1.0}, False),
 ])
-def test_exact_hessian_matches_casadi_ad(which, weights, compiled):
+def test_exact_hessian_matches_casadi_ad(which, weights, compiled, monkeypatch):
     """The exact-Hessian solver's hess_lag (cableplan/planner/hessian.py: per-instant second
     derivatives of the rows and the objective's nonlinear terms, plus the quadratic terms'
     Hessian) equals CasADi's Hessian of the whole NLP's Lagrangian, interpreted and compiled;
@@ -245,25 +246,32 @@ def test_exact_hessian_matches_casadi_ad(which, weights, compiled):
 
     if not compiled:
         return
-    # the compiled per-instant Hessian (built here directly, waiting for gcc) gives the same
-    from cableplan.compiled import compile_functions
-    lib = compile_functions("cableplan_hessian", lambda: [eh._instant()], key=eh.key,
-                            names=[eh.name])
+    # the compiled per-instant Hessian (built here directly, waiting for gcc) gives the same;
+    # compiled without optimization (-O0, its own cache entry: gcc -O1 takes a minute on
+    # this library, and what is checked is the generated code, not the optimizer)
+    from cableplan import compiled as cc
+    monkeypatch.setattr(cc, "FLAGS", ("-O0",) + cc.FLAGS[1:])
+    lib = cc.compile_functions("cableplan_hessian", lambda: [eh._instant()], key=eh.key,
+                               names=[eh.name])
     H3 = np.asarray(ca.densify(eh._assemble(lib[eh.name])(x, p, 0.8, lam)))
     np.testing.assert_allclose(H3, H1, rtol=1e-12, atol=1e-12 * np.abs(H1).max())
 
 
-def test_exact_hessian_solver_uses_the_compiled_library_once_cached():
+def test_exact_hessian_solver_uses_the_compiled_library_once_cached(monkeypatch):
     """Once the per-instant Hessian's library is in the cache, a planner's exact-Hessian
-    solver uses it (compile auto; the solvers are keyed by it)."""
+    solver uses it (compile auto; the solvers are keyed by it).  The libraries are compiled
+    here, without optimization (-O0: their own cache entries, gcc -O1 takes a minute on the
+    Hessian's), so the test does not depend on what other tests built before it."""
+    from cableplan import compiled as cc
+    monkeypatch.setattr(cc, "FLAGS", ("-O0",) + cc.FLAGS[1:])
     d = _raw("c1_rest_to_rest")
-    d.setdefault("solver", {})["compile"] = "auto"
+    d.setdefault("solver", {})["compile"] = True  # the constraint derivatives' library
     pl = Planner(parse_problem(d))
-    from cableplan.compiled import compile_functions
+    assert pl.derivs.compiled
     eh = pl.exact_hessian
-    # make sure the library exists (another test or run may have built it)
-    compile_functions("cableplan_hessian", lambda: [eh._instant()], key=eh.key,
-                      names=[eh.name])
+    cc.compile_functions("cableplan_hessian", lambda: [eh._instant()], key=eh.key,
+                         names=[eh.name])
+    d["solver"]["compile"] = "auto"
     pl2 = Planner(parse_problem(d))
     s = pl2.solver("exact")
     assert pl2.exact_hessian.compiled and pl2.exact_hessian.library

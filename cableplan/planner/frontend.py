@@ -324,7 +324,7 @@ def _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind, taut=F
     per_try = _try_s(time_limit)
     args = (problem, R0, R1, seed, scale, kind, taut)
     bound = _bound(R0, R1)
-    running, found, checks = {}, {}, 0
+    running, found, checked = {}, {}, {}
     nxt = 0
 
     def settled() -> bool:
@@ -363,7 +363,7 @@ def _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind, taut=F
                 status, value, n, timed = "error", "the search process died", 0, False
             by_time = by_time or timed
             proc.join(5.0)
-            checks += n
+            checked[k] = n
             if status == "ok":
                 found[k] = value
             else:
@@ -371,6 +371,14 @@ def _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind, taut=F
     for a, (k, proc) in running.items():  # later tries, not needed (or hung)
         proc.kill()
         proc.join(5.0)
+    # the tries the result depends on (up to the first that reached the bound, as one after
+    # another): a later try that happened to finish first on a loaded machine is left out of
+    # the lengths, tries and states checked reported, so they are the same on every run,
+    # like the path
+    decisive = next((k for k in range(TRIES) if k in found and _at_bound(found[k], bound)
+                     and all(j in found for j in range(k))), TRIES - 1)
+    found = {k: v for k, v in found.items() if k <= decisive}
+    checks = sum(n for k, n in checked.items() if k <= decisive)
     res = _result(planner or f"RRTConnect ({kind} space)", bound, found,
                   time.perf_counter() - t0, checks)
     if res["path"] is None and error is not None:
