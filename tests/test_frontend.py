@@ -111,6 +111,31 @@ def test_the_path_does_not_depend_on_the_load(blocked, monkeypatch):
     np.testing.assert_array_equal(again["path"], res["path"])
 
 
+def test_the_reports_do_not_depend_on_which_try_finishes_first(blocked, monkeypatch):
+    """Tries run in parallel: the first try made 1 s slower lets the second finish first (and
+    a third start).  The result and what is reported of it (tries, their lengths, the states
+    checked) are those of the tries one after another, as without the delay: a later try
+    that only finished first is left out (it was counted, and the counts differed between
+    runs on a loaded machine)."""
+    import time as _time
+    if frontend.workers() < 2:
+        pytest.skip("one core: the tries run one after another")
+    prob, R0, R1, res = blocked
+    child = frontend._child_try
+
+    def first_slow(conn, args, k, time_limit):
+        if k == 0:
+            _time.sleep(1.0)
+        return child(conn, args, k, time_limit)
+
+    monkeypatch.setattr(frontend, "_child_try", first_slow)
+    again = frontend.search(prob, R0, R1, time_limit=10.0, seed=0)
+    np.testing.assert_array_equal(again["path"], res["path"])
+    assert again["tries"] == res["tries"]
+    assert again["lengths_m"] == res["lengths_m"]
+    assert again["checks"] == res["checks"]
+
+
 def test_smoothing_keeps_the_ends_and_shortens(blocked):
     _, R0, R1, res = blocked
     sm = frontend.smooth_path(res["path"], 0.2)

@@ -324,7 +324,7 @@ def _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind, taut=F
     per_try = _try_s(time_limit)
     args = (problem, R0, R1, seed, scale, kind, taut)
     bound = _bound(R0, R1)
-    running, found, checked = {}, {}, {}
+    running, found, checked, timed_out = {}, {}, {}, {}
     nxt = 0
 
     def settled() -> bool:
@@ -361,9 +361,8 @@ def _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind, taut=F
                 status, value, n, planner, timed = a.recv()
             except EOFError:
                 status, value, n, timed = "error", "the search process died", 0, False
-            by_time = by_time or timed
             proc.join(5.0)
-            checked[k] = n
+            checked[k], timed_out[k] = n, timed
             if status == "ok":
                 found[k] = value
             else:
@@ -379,6 +378,7 @@ def _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind, taut=F
                      and all(j in found for j in range(k))), TRIES - 1)
     found = {k: v for k, v in found.items() if k <= decisive}
     checks = sum(n for k, n in checked.items() if k <= decisive)
+    by_time = by_time or any(t for k, t in timed_out.items() if k <= decisive)
     res = _result(planner or f"RRTConnect ({kind} space)", bound, found,
                   time.perf_counter() - t0, checks)
     if res["path"] is None and error is not None:
