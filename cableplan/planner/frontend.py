@@ -335,7 +335,7 @@ def _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind, taut=F
                 return True
         return True
 
-    planner, error, by_time = None, None, False
+    planner, error = None, None
     # a hung try is given up after the backstop time of every round of tries, and 30 s more
     polish = TAUT_SIMPLIFY_S if taut else 0.0
     wait_until = t0 + int(np.ceil(TRIES / nw)) * SAFETY * (per_try + polish) \
@@ -378,7 +378,7 @@ def _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind, taut=F
                      and all(j in found for j in range(k))), TRIES - 1)
     found = {k: v for k, v in found.items() if k <= decisive}
     checks = sum(n for k, n in checked.items() if k <= decisive)
-    by_time = by_time or any(t for k, t in timed_out.items() if k <= decisive)
+    by_time = any(t for k, t in timed_out.items() if k <= decisive)
     res = _result(planner or f"RRTConnect ({kind} space)", bound, found,
                   time.perf_counter() - t0, checks)
     if res["path"] is None and error is not None:
