@@ -56,6 +56,7 @@ def run_one(problem_path: str, out_path: str) -> int:
         try:
             planner = Planner(prob, progress=True)  # per-iteration lines on stderr: the
             res["build_s"] = planner.build_time_s    # parent reads the last one on a timeout
+            res["instant_source"] = planner.instant_source  # built, or loaded from the cache
             plan = planner.solve()
         except InfeasibleError as exc:
             res.update(status=f"infeasible: {exc}", verdict="infeasible", iterations=0,

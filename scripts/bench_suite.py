@@ -23,7 +23,10 @@ timed run whose library is still not cached (its first run took another path thr
 recovery ladder, or gcc took longer than the first run) runs with ``compile: auto``,
 interpreted, and is flagged ``interpreted (library not cached)``; the background compiler it
 starts is stopped.  ``--warm-only`` runs the first pass alone, ``--no-warm`` the second alone
-(on a cache a ``--warm-only`` run filled).
+(on a cache a ``--warm-only`` run filled).  The per-instant constraint Function
+(cableplan.planner.instant, one per structure) is cached too; with ``--no-warm`` the missing
+ones are built before the timed runs, and their build times are reported apart (what the
+first run of a new structure adds).
 
 Writes OUT.md and OUT.json (default results/suite_benchmark).
 
@@ -115,7 +118,29 @@ def _row(name, res, meta):
                 optimal=_ok(res) and str(res.get("status", "")) == "solved",
                 wall_s=wall, solve_time_s=res.get("solve_time_s"),
                 iterations=res.get("iterations"), reason=_reason(res),
-                check=res.get("check"))
+                check=res.get("check"), instant_source=res.get("instant_source"))
+
+
+def _fill_instant_cache(jobs) -> list:
+    """Build and cache every job's per-instant Function (cableplan.planner.instant), what an
+    untimed first run would have stored; returns the seconds of each one built (a first run
+    of a new structure pays that on top of the timed wall)."""
+    import time
+
+    from cableplan.planner import instant
+    from cableplan.planner.constraints import FAMILIES
+    from cableplan.problem import parse_problem
+    built = []
+    for _, data, _ in jobs:
+        try:
+            p = parse_problem(copy.deepcopy(data))
+        except Exception:  # a problem that does not load is reported by its timed run
+            continue
+        t0 = time.perf_counter()
+        f = instant.instant_function(p, [c for c in (k(p) for k in FAMILIES) if c.active])
+        if f.source == "built":
+            built.append(time.perf_counter() - t0)
+    return built
 
 
 def _summary(rows):
@@ -163,6 +188,14 @@ def markdown(meta, rows, groups) -> str:
         n = sum(bool(r.get("gcc_in_timed_run")) for r in rows)
         L += ["", f"Timed runs whose derivative library was not cached (run interpreted, "
               f"marked in the notes): {n} of {len(rows)}."]
+        nb = sum(r.get("instant_source") == "built" for r in rows)
+        L += ["", f"Timed runs that built their per-instant function (not in the cache, see "
+              f"cableplan.planner.instant): {nb} of {len(rows)}."]
+        if meta.get("instant_built"):
+            L += [f"Before the timed runs, {meta['instant_built']} structures' per-instant "
+                  f"functions were built and cached (median {meta['instant_build_median_s']:.2f} s, "
+                  f"max {meta['instant_build_max_s']:.2f} s each): what the first run of a "
+                  "new structure adds to its wall time."]
     fails = [r for r in rows if not r["ok"]]
     L += ["", f"## Failures ({len(fails)})", ""]
     L += [f"- **{r['name']}** ({r.get('desc', '')}): {r['verdict']}: {r['reason']}"
@@ -224,6 +257,12 @@ def main(argv=None) -> int:
             jobs.append((path.stem, d, meta))
     rows = []
     out = Path(a.out)
+    instant_built = []
+    if a.compile and a.no_warm:
+        # the per-instant Functions, as the compiled libraries, come from the cache (an
+        # untimed first run stores both); building the ones missing is timed apart
+        instant_built = _fill_instant_cache(jobs)
+        print(f"instant functions built for {len(instant_built)} structures", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         for i, (name, data, meta) in enumerate(jobs):
             data = copy.deepcopy(data)
@@ -276,7 +315,10 @@ def main(argv=None) -> int:
         + (" --compile" if a.compile else "") + (" --no-warm" if a.no_warm else "")
     meta = dict(date=datetime.now().strftime("%Y-%m-%d %H:%M"), commit=rob._commit(),
                 machine=f"{platform.machine()}, 2 cores (shared)", limit=a.limit,
-                compile=bool(a.compile), no_warm=bool(a.no_warm), command=cmd)
+                compile=bool(a.compile), no_warm=bool(a.no_warm), command=cmd,
+                instant_built=len(instant_built),
+                instant_build_median_s=rob._pct(instant_built, 50) if instant_built else None,
+                instant_build_max_s=max(instant_built, default=None))
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".json").write_text(json.dumps(dict(meta=meta, groups=groups, rows=rows),
                                                    indent=1, default=str))

@@ -25,12 +25,12 @@ import scipy.sparse as sp
 from ..bspline import BSplineBasis
 from ..errors import EquilibriumError, InfeasibleError, ProblemError
 from ..flatness import ParametricSystem
-from ..jets import Jet
 from ..plan import Plan
 from .callbacks import Progress
 from .constraints import FAMILIES
 from .derivatives import ConstraintDerivatives
 from .initial_guess import ruckig_guess, straight_guess, toppra_guess
+from .instant import instant_function
 from .objective import FORMATION_LENGTH
 from .paths import path_displacement
 
@@ -203,52 +203,36 @@ class Planner:
 
     def _build(self):
         t0 = time.perf_counter()
-        prob, fm, K, N = self.problem, self.fm, self.K, self.N
+        prob, K, N = self.problem, self.K, self.N
         nout, nR = len(self.outputs), len(prob.system.robots)
 
-        # per-instant map: tau-Taylor coefficients, inverse duration, yaws -> constraint rows
-        ny = 3 * (K + 1) * nout
-        ytau = ca.SX.sym("ytau", ny)
-        s_sym = ca.SX.sym("s")
-        yaw0 = ca.SX.sym("yaw", nR)
-        pts = {}
-        for i, q in enumerate(self.outputs):
-            off = 3 * (K + 1) * i
-            pts[q] = Jet([ytau[off + 3 * k: off + 3 * k + 3] * s_sym ** k for k in range(K + 1)])
-        yaws = {r.name: Jet([yaw0[j]] + [0 * yaw0[j]] * K)
-                for j, r in enumerate(prob.system.robots)}
-        # the cable's, robots' and obstacles' numbers are symbols too (theta, an NLP
-        # parameter): the generated code depends on the topology only, so a compiled library
-        # serves every edit of masses, stiffness, obstacles, ...
-        psys = ParametricSystem(prob.system)
-        J = fm.jets(pts, yaws, system=psys)
-        theta_parts, theta_vals = [psys.theta], [psys.values(prob.system)]
-        rows, lb, ub, self.row_family = [], [], [], []
+        # per-instant map: tau-Taylor coefficients, inverse duration, yaws -> constraint rows,
+        # thrusts and the robots' positions relative to the first robot (the formation term
+        # of the objective).  The cable's, robots' and obstacles' numbers are symbols too
+        # (theta, an NLP parameter): the Function depends on the structure only, so it is
+        # built once per structure (cached, see .instant) and a compiled library serves every
+        # edit of masses, stiffness, obstacles, ...
+        inst = instant_function(prob, self.families)
+        self.instant_source = inst.source
+        theta_vals = [ParametricSystem(prob.system).values(prob.system)]
+        lb, ub, self.row_family = [], [], []
         self.param_offsets = {}  # family -> (offset, size) of its numbers in theta
         off = theta_vals[0].size
-        for c in self.families:
-            pv = c.params()
-            pc = ca.SX.sym(f"p_{c.family}", pv.size)
+        for c, count in zip(self.families, inst.counts):
+            pv = np.asarray(c.params(), float)
             self.param_offsets[c.family] = (off, pv.size)
             off += pv.size
-            theta_parts.append(pc)
             theta_vals.append(pv)
-            e, l, u = c.rows(J, pc if pv.size else None)
-            rows += e
-            lb += l
-            ub += u
-            self.row_family += [c.family] * len(e)
-        theta = ca.vertcat(*theta_parts)
+            lo, hi = c.bounds()
+            if not len(lo) == len(hi) == count:  # pragma: no cover - a family's bug
+                raise RuntimeError(f"{c.family}: {len(lo)} bounds for {count} rows")
+            lb += list(lo)
+            ub += list(hi)
+            self.row_family += [c.family] * count
         self.theta = np.concatenate(theta_vals)
-        thrust = ca.vertcat(*[J["robots"][r.name]["thrust"].c[0] for r in prob.system.robots])
-        g_inst = ca.vertcat(*rows)
-        # robots' positions relative to the first robot (the formation term of the objective)
-        r0 = prob.system.robots[0].point
-        rel = ca.vertcat(*[J["P"][r.point].c[0] - J["P"][r0].c[0]
-                           for r in prob.system.robots[1:]]) if nR > 1 else ca.SX(0, 1)
-        self.inst = ca.Function("instant", [ytau, s_sym, yaw0, theta], [g_inst, thrust, rel])
+        self.inst = inst.function
         self.inst_map = self.inst.map(N)
-        self.m = g_inst.numel()
+        self.m = self.inst.size1_out(0)
 
         # decision variables and parameters
         nx = self._x_layout()

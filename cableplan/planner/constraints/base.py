@@ -34,7 +34,18 @@ class Constraint:
 
     def rows(self, J, p=None) -> tuple[list, list, list]:
         """(expressions, lower bounds, upper bounds) for one instant; ``J`` from FlatMap.jets,
-        ``p`` as :meth:`params` (default: its numbers)."""
+        ``p`` as :meth:`params` (default: its numbers).  The bounds are :meth:`bounds`."""
+        raise NotImplementedError
+
+    def bounds(self) -> tuple[list, list]:
+        """(lower, upper) bounds of :meth:`rows`, one per row, without building the rows
+        (the planner caches the rows' Function per structure, see :mod:`..instant`)."""
+        raise NotImplementedError
+
+    def structure(self) -> tuple:
+        """What the rows' expressions take from the problem besides the system's topology and
+        :meth:`params` (the key of the cached rows, see :mod:`cableplan.planner.instant`):
+        every family says it explicitly, ``()`` when nothing."""
         raise NotImplementedError
 
     def violation(self, S) -> float:

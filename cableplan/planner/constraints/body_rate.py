@@ -21,13 +21,16 @@ class BodyRateConstraint(Constraint):
     def active(self):
         return bool(self.robots)
 
+    def structure(self):
+        return tuple(r.point for r in self.robots)
+
+    def bounds(self):
+        return ([-np.inf] * len(self.robots),
+                [(r.body_rate_max * (1 - self.margin)) ** 2 for r in self.robots])
+
     def rows(self, J, p=None):
-        ex, lb, ub = [], [], []
-        for r in self.robots:
-            ex.append(ca.sumsqr(J["robots"][r.name]["omega"].c[0]))
-            lb.append(-np.inf)
-            ub.append((r.body_rate_max * (1 - self.margin)) ** 2)
-        return ex, lb, ub
+        ex = [ca.sumsqr(J["robots"][r.name]["omega"].c[0]) for r in self.robots]
+        return (ex, *self.bounds())
 
     def worst(self, S):
         best = (0.0, self.family)

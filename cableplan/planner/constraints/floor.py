@@ -16,11 +16,16 @@ class FloorConstraint(Constraint):
     def active(self):
         return self.problem.floor is not None
 
+    def structure(self):
+        return ()
+
+    def bounds(self):
+        n = self.problem.system.n
+        return [self.problem.floor + self.margin] * n, [np.inf] * n
+
     def rows(self, J, p=None):
         n = self.problem.system.n
-        z0 = self.problem.floor
-        return ([J["P"][q].c[0][2] for q in range(1, n + 1)], [z0 + self.margin] * n,
-                [np.inf] * n)
+        return ([J["P"][q].c[0][2] for q in range(1, n + 1)], *self.bounds())
 
     def worst(self, S):
         zmin = S["p"][:, :, 2].min()

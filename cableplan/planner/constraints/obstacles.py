@@ -113,6 +113,14 @@ class ObstacleConstraint(Constraint):
         return np.array(out + [scale * self.problem.clearance_robot + self.margin,
                                scale * self.problem.clearance_cable + self.margin], float)
 
+    def structure(self):
+        return tuple(ob.type for ob in self.problem.obstacles)
+
+    def bounds(self):
+        n = self.problem.system.n
+        k = len(self.problem.obstacles) * (n + len(SEGMENT_FRACTIONS) * (n - 1))
+        return [0.0] * k, [np.inf] * k
+
     def rows(self, J, p=None):
         s = self.problem.system
         p = ca.DM(self.params()) if p is None else p
@@ -131,7 +139,9 @@ class ObstacleConstraint(Constraint):
                 for q in range(1, s.n):
                     x = (1 - f) * P[q] + f * P[q + 1]
                     ex.append(_smooth_outside(ob.type, q_ob, x, cl_cable))
-        return ex, [0.0] * len(ex), [np.inf] * len(ex)
+        lb, ub = self.bounds()
+        assert len(lb) == len(ex)
+        return ex, lb, ub
 
     def worst(self, S):
         best = (0.0, self.family)

@@ -22,10 +22,17 @@ class SeparationConstraint(Constraint):
     def active(self):
         return self.problem.robot_separation_min is not None and bool(self._pairs())
 
-    def rows(self, J, p=None):
+    def structure(self):
+        return tuple((a.point, b.point) for a, b in self._pairs())
+
+    def bounds(self):
         d = self.problem.robot_separation_min + self.margin
+        k = len(self._pairs())
+        return [d * d] * k, [np.inf] * k
+
+    def rows(self, J, p=None):
         ex = [ca.sumsqr(J["P"][a.point].c[0] - J["P"][b.point].c[0]) for a, b in self._pairs()]
-        return ex, [d * d] * len(ex), [np.inf] * len(ex)
+        return (ex, *self.bounds())
 
     def worst(self, S):
         best = (0.0, self.family)

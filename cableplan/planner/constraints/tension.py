@@ -16,11 +16,15 @@ class TensionConstraint(Constraint):
         s = self.problem.system
         return ([0] if s.anchor is not None else []) + list(range(1, s.n))
 
+    def structure(self):
+        return tuple(self._segments())
+
+    def bounds(self):
+        k = len(self._segments())
+        return [self.problem.tension_min * (1 + self.margin) + 1e-5] * k, [np.inf] * k
+
     def rows(self, J, p=None):
-        tmin = self.problem.tension_min
-        segs = self._segments()
-        return ([J["tension"][g].c[0] for g in segs],
-                [tmin * (1 + self.margin) + 1e-5] * len(segs), [np.inf] * len(segs))
+        return ([J["tension"][g].c[0] for g in self._segments()], *self.bounds())
 
     def worst(self, S):
         T = S["tension"]

@@ -10,14 +10,20 @@ class ThrustConstraint(Constraint):
     family, unit = "thrust", "N"
     margin = 0.005  # fraction of the robot's range kept free between collocation instants
 
-    def rows(self, J, p=None):
-        ex, lb, ub = [], [], []
+    def structure(self):
+        return tuple(r.point for r in self.problem.system.robots)
+
+    def bounds(self):
+        lb, ub = [], []
         for r in self.problem.system.robots:
             m = self.margin * (r.thrust_max - r.thrust_min)
-            ex.append(J["robots"][r.name]["thrust"].c[0])
             lb.append(r.thrust_min + (m if r.thrust_min > 0 else 0.0))
             ub.append(r.thrust_max - m)
-        return ex, lb, ub
+        return lb, ub
+
+    def rows(self, J, p=None):
+        ex = [J["robots"][r.name]["thrust"].c[0] for r in self.problem.system.robots]
+        return (ex, *self.bounds())
 
     def worst(self, S):
         best = (0.0, self.family)

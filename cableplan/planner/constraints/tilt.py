@@ -12,13 +12,17 @@ class TiltConstraint(Constraint):
     family, unit = "tilt", "rad"
     margin = 0.002  # rad
 
+    def structure(self):
+        return tuple(r.point for r in self.problem.system.robots)
+
+    def bounds(self):
+        robots = self.problem.system.robots
+        return ([float(np.cos(max(r.tilt_max - self.margin, 0.0))) for r in robots],
+                [1.0 + 1e-9] * len(robots))
+
     def rows(self, J, p=None):
-        ex, lb, ub = [], [], []
-        for r in self.problem.system.robots:
-            ex.append(J["robots"][r.name]["zb"].c[0][2])
-            lb.append(float(np.cos(max(r.tilt_max - self.margin, 0.0))))
-            ub.append(1.0 + 1e-9)
-        return ex, lb, ub
+        ex = [J["robots"][r.name]["zb"].c[0][2] for r in self.problem.system.robots]
+        return (ex, *self.bounds())
 
     def worst(self, S):
         best = (0.0, self.family)
