@@ -43,6 +43,19 @@ def _point(pl, seed):
     return x, p
 
 
+def _free_point(pl, seed):
+    """A random (x, s) near the guess of a free-duration planner at T = 2 s, s = 1/1.7 away
+    from the parameters' 1/T, and the parameter vector."""
+    prob = pl.problem
+    start, goal = pl.rest_outputs(prob.start), pl.rest_outputs(prob.goal)
+    T = 2.0
+    _, C0 = pl._guess(start, goal, T)
+    pl.set_scale(C0, start, goal, T)
+    x = pl._pack(C0, T) + 0.02 * np.random.default_rng(seed).standard_normal(pl.nx)
+    p = pl.parameters(start, goal, np.full(len(prob.system.robots), 0.3), T)
+    return np.concatenate([x, [1.0 / 1.7]]), p
+
+
 def _ad(pl):
     X, Pp, g = pl.nlp["x"], pl.nlp["p"], pl.nlp["g"]
     return ca.Function("ad", [X, Pp], [g, ca.jacobian(g, X)])
@@ -186,14 +199,7 @@ def test_free_duration_jacobian_matches_casadi_ad():
         pl = Planner(parse_problem(dd))
         assert pl.derivs.compiled is compiled
         jac = _free_solver(pl).get_function("nlp_jac_g")
-        prob = pl.problem
-        start, goal = pl.rest_outputs(prob.start), pl.rest_outputs(prob.goal)
-        T = 2.0
-        _, C0 = pl._guess(start, goal, T)
-        pl.set_scale(C0, start, goal, T)
-        x = pl._pack(C0, T) + 0.02 * np.random.default_rng(5).standard_normal(pl.nx)
-        x = np.concatenate([x, [1.0 / 1.7]])  # s away from the parameters' 1/T
-        p = pl.parameters(start, goal, np.full(len(prob.system.robots), 0.3), T)
+        x, p = _free_point(pl, 5)
         out[compiled] = [np.asarray(ca.densify(v)) for v in jac(x, p)]
     (g1, J1), (g2, J2) = out[True], out[False]
     assert J1.shape == (pl.ng, pl.nx + 1)
@@ -276,3 +282,49 @@ def test_exact_hessian_solver_uses_the_compiled_library_once_cached(monkeypatch)
     s = pl2.solver("exact")
     assert pl2.exact_hessian.compiled and pl2.exact_hessian.library
     assert s is pl2.solver("exact")
+
+
+@pytest.mark.parametrize("weights", [{}, {"formation": 2.0}])
+def test_free_duration_exact_hessian_matches_casadi_ad(weights, monkeypatch):
+    """The free-duration NLP's hess_lag (s = 1/T a variable: the per-instant Hessian in the
+    instant's Taylor coefficients and s, hessian.ExactHessian.free_function) equals CasADi's
+    Hessian of that NLP's Lagrangian in (x, s), interpreted and compiled, the row and column
+    of s included; with a thrust term (its weight depends on s) there is none."""
+    d = copy.deepcopy(_raw("c1_min_time"))
+    d.setdefault("objective", {}).update(weights)
+    d.setdefault("solver", {})["compile"] = False
+    pl = Planner(parse_problem(d))
+    eh = pl.exact_hessian
+    assert eh.free_function() is None  # compile: false, CasADi's Hessian
+    ours = eh.free_interpreted()
+    # the free NLP as mintime._free_solver builds it: s from the parameters to the variables
+    X, pp, f, g = pl.nlp["x"], pl.nlp["p"], pl.nlp["f"], pl.nlp["g"]
+    nx, i = pl.nx, pl.npar - 1
+    Xe, pe = ca.MX.sym("Xe", nx + 1), ca.MX.sym("pe", pp.numel())
+    fe, ge = ca.Function("fg", [X, pp], [f, g])(Xe[:nx], ca.vertcat(pe[:i], Xe[nx],
+                                                                     pe[i + 1:]))
+    lf, lg = ca.MX.sym("lf"), ca.MX.sym("lg", ge.numel())
+    ad = ca.Function("h_ad", [Xe, pe, lf, lg],
+                     [ca.triu(ca.hessian(lf * fe + ca.dot(lg, ge), Xe)[0])])
+    xe, p = _free_point(pl, 6)
+    rng = np.random.default_rng(10)
+    p[pl.npar] = 0.37  # the snap scale
+    if pl._form_resid is not None:
+        nref = pl.form_ref.numel()
+        p[pl.npar + 1 + len(pl.problem.system.robots):][:nref] = 0.1 * rng.standard_normal(nref)
+    lam = rng.standard_normal(pl.ng)
+    H1 = np.asarray(ca.densify(ours(xe, p, 0.8, lam)))
+    H2 = np.asarray(ca.densify(ad(xe, p, 0.8, lam)))
+    assert H1.shape == (nx + 1, nx + 1) and np.abs(H2[:, -1]).max() > 1.0
+    np.testing.assert_allclose(H1, H2, rtol=1e-8, atol=1e-10 * np.abs(H2).max())
+    np.testing.assert_allclose(H1[:, -1], H2[:, -1], rtol=1e-8,
+                               atol=1e-10 * np.abs(H2[:, -1]).max())
+    # compiled (-O0, its own cache entry), the same numbers
+    from cableplan import compiled as cc
+    monkeypatch.setattr(cc, "FLAGS", ("-O0",) + cc.FLAGS[1:])
+    lib = cc.compile_functions("cableplan_hessian", lambda: [eh._free_instant()],
+                               key=eh.free_key, names=[eh.free_name])
+    H3 = np.asarray(ca.densify(eh._assemble_free(lib[eh.free_name])(xe, p, 0.8, lam)))
+    np.testing.assert_allclose(H3, H1, rtol=1e-12, atol=1e-12 * np.abs(H1).max())
+    d["objective"]["thrust"] = 0.5
+    assert Planner(parse_problem(d)).exact_hessian.free_function() is None

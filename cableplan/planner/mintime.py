@@ -41,7 +41,11 @@ def _free_solver(planner, exact: bool = False):
     cache = getattr(planner, "_free_nlp", None)
     if cache is None:
         cache = planner._free_nlp = {}
-    key = (exact, planner.derivs.compiled)
+    # with the exact Hessian: the per-instant one in (y, s), compiled, when cached (see
+    # .hessian.ExactHessian.free_function; else CasADi's AD of the whole graph)
+    hess = planner.exact_hessian.free_function() if exact and not \
+        planner.problem.solver["expand"] else None
+    key = (exact, planner.derivs.compiled, hess is not None)
     if key not in cache:
         X, pp, f, g = planner.nlp["x"], planner.nlp["p"], planner.nlp["f"], planner.nlp["g"]
         F = ca.Function("fg", [X, pp], [f, g])
@@ -65,6 +69,8 @@ def _free_solver(planner, exact: bool = False):
             ipopt["hessian_approximation"] = "limited-memory"
         opts = {"ipopt": ipopt, "print_time": False, "error_on_fail": False,
                 "show_eval_warnings": False, "iteration_callback": planner._free_cb}
+        if hess is not None:
+            opts["hess_lag"] = hess
         if planner.derivs.compiled:
             # the compiled per-instant Jacobian with the column of s (measured on
             # c1_min_time: CasADi's AD of the graph took 51 ms per Jacobian, half of the
