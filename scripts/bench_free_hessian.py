@@ -80,7 +80,9 @@ def main(argv=None) -> int:
         return float(np.median([r[key] for r in rows if r["arm"] == arm]))
 
     meta = dict(date=datetime.now().strftime("%Y-%m-%d %H:%M"),
-                machine=f"{platform.machine()}, 2 cores (shared)", problem=a.problem,
+                machine=f"{platform.machine()}, 2 cores (shared)",
+                problem=(str(Path(a.problem).resolve().relative_to(ROOT))
+                         if Path(a.problem).resolve().is_relative_to(ROOT) else Path(a.problem).name),
                 repeats=a.repeats,
                 wall_on_s=med("on", "wall_s"), wall_off_s=med("off", "wall_s"),
                 exact_on_s=med("on", "exact_s"), exact_off_s=med("off", "exact_s"),
