@@ -4,7 +4,7 @@ Each generated problem of the benchmark suite (``generate_problem(seed, "suite")
 in a fresh process twice in a row, once with the cache (filled beforehand, as by a first run
 of that structure) and once with ``CABLEPLAN_INSTANT_CACHE=0`` (the function built again),
 in alternating order; everything else as scripts/bench_suite.py's timed runs (``compile:
-auto`` on the compile cache, ``time_limit`` LIMIT).  The machine is shared and noisy: the two
+auto`` on the compile cache, no background compiles, ``time_limit`` LIMIT).  The machine is shared and noisy: the two
 arms of a problem run back to back, so their ratio is the measurement.  Problems whose
 suite-benchmark wall was over SLOW seconds are left out (their walls are far above the
 median either way; listed in the report).
@@ -67,6 +67,9 @@ def main(argv=None) -> int:
             continue
         jobs.append((name, g.problem))
     rows = []
+    # no background gcc in the children (a timed run whose library is missing would start one
+    # and it would run into the next runs)
+    os.environ["CABLEPLAN_BACKGROUND_COMPILE"] = "0"
     env0 = os.environ.get("CABLEPLAN_INSTANT_CACHE")
     with tempfile.TemporaryDirectory() as tmp:
         for i, (name, data) in enumerate(jobs):
