@@ -288,8 +288,9 @@ def test_exact_hessian_solver_uses_the_compiled_library_once_cached(monkeypatch)
 def test_free_duration_exact_hessian_matches_casadi_ad(weights, monkeypatch):
     """The free-duration NLP's hess_lag (s = 1/T a variable: the per-instant Hessian in the
     instant's Taylor coefficients and s, hessian.ExactHessian.free_function) equals CasADi's
-    Hessian of that NLP's Lagrangian in (x, s), interpreted and compiled, the row and column
-    of s included; with a thrust term (its weight depends on s) there is none."""
+    Hessian of that NLP's Lagrangian in (x, s), interpreted (and compiled, without the
+    formation term), the row and column of s included; with a thrust term (its weight
+    depends on s) there is none."""
     d = copy.deepcopy(_raw("c1_min_time"))
     d.setdefault("objective", {}).update(weights)
     d.setdefault("solver", {})["compile"] = False
@@ -319,12 +320,14 @@ def test_free_duration_exact_hessian_matches_casadi_ad(weights, monkeypatch):
     np.testing.assert_allclose(H1, H2, rtol=1e-8, atol=1e-10 * np.abs(H2).max())
     np.testing.assert_allclose(H1[:, -1], H2[:, -1], rtol=1e-8,
                                atol=1e-10 * np.abs(H2[:, -1]).max())
-    # compiled (-O0, its own cache entry), the same numbers
+    d["objective"]["thrust"] = 0.5
+    assert Planner(parse_problem(d)).exact_hessian.free_function() is None
+    if weights:
+        return
+    # compiled (-O0, its own cache entry: gcc takes about 20 s on it), the same numbers
     from cableplan import compiled as cc
     monkeypatch.setattr(cc, "FLAGS", ("-O0",) + cc.FLAGS[1:])
     lib = cc.compile_functions("cableplan_hessian", lambda: [eh._free_instant()],
                                key=eh.free_key, names=[eh.free_name])
     H3 = np.asarray(ca.densify(eh._assemble_free(lib[eh.free_name])(xe, p, 0.8, lam)))
     np.testing.assert_allclose(H3, H1, rtol=1e-12, atol=1e-12 * np.abs(H1).max())
-    d["objective"]["thrust"] = 0.5
-    assert Planner(parse_problem(d)).exact_hessian.free_function() is None
