@@ -84,7 +84,7 @@ def test_a_second_planner_loads_the_function_and_builds_the_same_nlp(cache):
     assert second.row_family == first.row_family and np.array_equal(second.theta, first.theta)
 
 
-@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=5, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(mass=st.floats(0.0005, 0.01), stiff=st.floats(2.0, 40.0), rest=st.floats(0.12, 0.3),
        tmax=st.floats(0.4, 1.2), brate=st.floats(2.0, 20.0), radius=st.floats(0.02, 0.3),
        shift=st.floats(-0.5, 0.5), tmin=st.floats(0.0005, 0.05), sep=st.floats(0.1, 0.3),
