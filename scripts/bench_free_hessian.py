@@ -1,9 +1,9 @@
 """A/B of the free-duration NLP's exact Hessian: per instant and compiled, or CasADi's AD.
 
 c1_min_time (and any free-duration problem given) is solved in fresh processes, alternately
-with the compiled per-instant Hessian in (y, s) (cableplan.planner.hessian,
-``ExactHessian.free_function``; its library compiled first if missing) and with it turned off
-(CasADi's Hessian of the whole free NLP, what the planner did before).  Back to back, REPEATS
+with the compiled per-instant Hessian in (y, s) (cableplan.planner.hessian_free; its library
+compiled first if missing) and with it turned off (CasADi's Hessian of the whole free NLP,
+what the planner did before).  Back to back, REPEATS
 times: the machine is shared, so the ratio in one run is the measurement.  Reports the wall
 (planner build + solve), the duration found (it must be the same) and the iterations.
 
@@ -29,10 +29,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 CHILD = r"""
 import json, sys, time
-from cableplan.planner import Planner, hessian
+from cableplan.planner import Planner, hessian_free
 from cableplan.problem import load_problem
 if sys.argv[2] == "off":
-    hessian.ExactHessian.free_function = lambda self: None
+    hessian_free.FreeDurationHessian.function = lambda self: None
 p = load_problem(sys.argv[1])
 p.solver["compile"] = True if sys.argv[3] == "true" else "auto"
 t0 = time.perf_counter()
@@ -95,7 +95,7 @@ def main(argv=None) -> int:
     L = [f"# The free-duration NLP's exact Hessian on {name}: compiled per instant or CasADi's",
          "", f"{meta['date']}, {meta['machine']}; fresh processes, `compile: auto` on a warm "
          f"cache, the two arms back to back, {a.repeats} times (alternating which runs first)."
-         "  *on*: the per-instant Hessian in (y, s), compiled (cableplan.planner.hessian); "
+         "  *on*: the per-instant Hessian in (y, s), compiled (cableplan.planner.hessian_free); "
          "*off*: CasADi's Hessian of the whole free-duration NLP (the planner before).", "",
          "Reproduce: `python scripts/bench_free_hessian.py`.", "",
          "| arm | wall median s | exact-Hessian solves median s |", "|---|---|---|",

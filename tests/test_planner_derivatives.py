@@ -287,7 +287,7 @@ def test_exact_hessian_solver_uses_the_compiled_library_once_cached(monkeypatch)
 @pytest.mark.parametrize("weights", [{}, {"formation": 2.0}])
 def test_free_duration_exact_hessian_matches_casadi_ad(weights, monkeypatch):
     """The free-duration NLP's hess_lag (s = 1/T a variable: the per-instant Hessian in the
-    instant's Taylor coefficients and s, hessian.ExactHessian.free_function) equals CasADi's
+    instant's Taylor coefficients and s, cableplan.planner.hessian_free) equals CasADi's
     Hessian of that NLP's Lagrangian in (x, s), interpreted (and compiled, without the
     formation term), the row and column of s included; with a thrust term (its weight
     depends on s) there is none."""
@@ -295,9 +295,10 @@ def test_free_duration_exact_hessian_matches_casadi_ad(weights, monkeypatch):
     d.setdefault("objective", {}).update(weights)
     d.setdefault("solver", {})["compile"] = False
     pl = Planner(parse_problem(d))
-    eh = pl.exact_hessian
-    assert eh.free_function() is None  # compile: false, CasADi's Hessian
-    ours = eh.free_interpreted()
+    from cableplan.planner.mintime import free_hessian
+    eh = free_hessian(pl)
+    assert eh.function() is None  # compile: false, CasADi's Hessian
+    ours = eh.interpreted()
     # the free NLP as mintime._free_solver builds it: s from the parameters to the variables
     X, pp, f, g = pl.nlp["x"], pl.nlp["p"], pl.nlp["f"], pl.nlp["g"]
     nx, i = pl.nx, pl.npar - 1
@@ -321,13 +322,13 @@ def test_free_duration_exact_hessian_matches_casadi_ad(weights, monkeypatch):
     np.testing.assert_allclose(H1[:, -1], H2[:, -1], rtol=1e-8,
                                atol=1e-10 * np.abs(H2[:, -1]).max())
     d["objective"]["thrust"] = 0.5
-    assert Planner(parse_problem(d)).exact_hessian.free_function() is None
+    assert free_hessian(Planner(parse_problem(d))).function() is None
     if weights:
         return
     # compiled (-O0, its own cache entry: gcc takes about 20 s on it), the same numbers
     from cableplan import compiled as cc
     monkeypatch.setattr(cc, "FLAGS", ("-O0",) + cc.FLAGS[1:])
-    lib = cc.compile_functions("cableplan_hessian", lambda: [eh._free_instant()],
-                               key=eh.free_key, names=[eh.free_name])
-    H3 = np.asarray(ca.densify(eh._assemble_free(lib[eh.free_name])(xe, p, 0.8, lam)))
+    lib = cc.compile_functions("cableplan_hessian", lambda: [eh.instant()], key=eh.key,
+                               names=[eh.name])
+    H3 = np.asarray(ca.densify(eh.assemble(lib[eh.name])(xe, p, 0.8, lam)))
     np.testing.assert_allclose(H3, H1, rtol=1e-12, atol=1e-12 * np.abs(H1).max())

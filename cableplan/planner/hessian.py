@@ -17,13 +17,6 @@ problems: slower), so only the compiled one replaces CasADi's.  The library
 (:mod:`cableplan.compiled`) is built in the background the first time a planner needs the
 exact Hessian (gcc takes 10-60 s on it, longer than an attempt's budget); until it is cached,
 CasADi's Hessian serves.
-
-The free-duration NLP (:mod:`.mintime`: s = 1/T one more variable) gets the same with the
-per-instant Hessian in ``(y_k, s)`` (the Taylor coefficients are in normalized time and do not
-depend on s, so ``z_k = (y_k, s)`` is still a constant matrix times the variables): measured
-on c1_min_time (scripts/bench_free_hessian.py, results/free_hessian.md) its exact-Hessian
-solves 8.6 s -> 2.3 s, the whole solve 15.0 s -> 7.7 s, the same duration to 10 digits and
-the same iterations.  Not with a thrust term (its weight T / N depends on s): CasADi's serves.
 """
 from __future__ import annotations
 
@@ -33,7 +26,6 @@ from pathlib import Path
 
 import casadi as ca
 import numpy as np
-import scipy.sparse as sp
 
 from ..compiled import compile_functions
 from .objective import FORMATION_LENGTH, taylor_jacobian
@@ -72,12 +64,6 @@ class ExactHessian:
         self.compiled = False
         self._lib_fn = None
         self._fn = None
-        # the free-duration NLP's (mintime: s = 1/T a variable), per instant in (y, s)
-        self.free_key = key + "|free-duration"
-        self.free_name = f"cp_hf_{hashlib.sha1(self.free_key.encode()).hexdigest()[:10]}"
-        self._free_fn = None
-        self._free_lib_fn = None
-        self.free_pending = False
         mode = planner.compile_mode
         if mode and not planner.problem.solver["expand"]:
             self._load(start=False)
@@ -125,9 +111,9 @@ class ExactHessian:
             self._lib_fn = lib[self.name]
             self.compiled, self.pending = True, False
 
-    def _cached(self, key=None) -> bool:
+    def _cached(self) -> bool:
         from ..compiled import _path
-        return _path("cableplan_hessian", key or self.key).is_file()
+        return _path("cableplan_hessian", self.key).is_file()
 
     def refresh(self):
         """Use the compiled library once its background compile has finished; start that
@@ -188,109 +174,3 @@ class ExactHessian:
             H = H + lam_f * ca.hessian(fq, X)[0]
         return ca.Function("nlp_hess_l", [X, pp, lam_f, lam_g], [ca.triu(H)],
                            ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
-
-    # -- the free-duration NLP's hess_lag (s = 1/T a variable) --------------------------------
-    def _build_free_instant(self) -> ca.Function:
-        """(y, s, yaw, theta, lam, a, ref) -> d2/d(y, s)2 [lam^T g + a |rel - ref|^2] at one
-        instant ((ny + 1) x (ny + 1), symmetric; s last)."""
-        ny, nyaw, nth, m, nrel, _ = self._sizes
-        y, s = ca.SX.sym("y", ny), ca.SX.sym("s")
-        yaw, th = ca.SX.sym("yaw", nyaw), ca.SX.sym("theta", nth)
-        lam = ca.SX.sym("lam", m)
-        a = ca.SX.sym("a")
-        ref = ca.SX.sym("ref", nrel)
-        g, _, rel = self.pl.inst(y, s, yaw, th)
-        phi = ca.dot(lam, g)
-        if self.formation:
-            phi += a * ca.sumsqr(rel - ref)
-        H = ca.hessian(phi, ca.vertcat(y, s))[0]
-        return ca.Function(self.free_name, [y, s, yaw, th, lam, a, ref], [H])
-
-    def free_function(self) -> ca.Function | None:
-        """``hess_lag`` (xe, pe, lam_f, lam_g) of the free-duration NLP (mintime: xe = [x; s],
-        pe the parameters with s's slot unused) with the compiled per-instant Hessian in
-        (y, s), when cached (else None: CasADi's Hessian serves; a background compile is
-        started).  None too with a thrust term (its weight T / N depends on s)."""
-        if self.thrust or not self._free_ready():
-            return None
-        if "free" not in self._functions:
-            self._functions["free"] = self._assemble_free(self._free_lib_fn)
-        return self._functions["free"]
-
-    def _free_ready(self) -> bool:
-        pl = self.pl
-        if self._free_lib_fn is not None:
-            return True
-        if (not pl.compile_mode or pl.problem.solver["expand"] or not pl.derivs.compiled):
-            return False
-        cached = self._cached(self.free_key)
-        if self.free_pending and not cached:
-            return False
-        if not cached and self._free_instant().n_instructions() > MAX_INSTRUCTIONS:
-            return False
-        try:
-            lib = compile_functions("cableplan_hessian", lambda: [self._free_instant()],
-                                    wait=False, key=self.free_key, names=[self.free_name])
-        except Exception as exc:
-            log.info("planner: no compiled free-duration Hessian (%s)", exc)
-            return False
-        if lib.get("pending"):
-            self.free_pending = True
-            return False
-        self._free_lib_fn = lib[self.free_name]
-        return True
-
-    def _free_instant(self) -> ca.Function:
-        if self._free_fn is None:
-            self._free_fn = self._build_free_instant()
-        return self._free_fn
-
-    def free_interpreted(self) -> ca.Function:
-        """The free-duration ``hess_lag`` with the per-instant Hessian interpreted (tests)."""
-        if "free_vm" not in self._functions:
-            self._functions["free_vm"] = self._assemble_free(self._free_instant())
-        return self._functions["free_vm"]
-
-    def _assemble_free(self, hk: ca.Function) -> ca.Function:
-        """sum_k Z_k^T H_k Z_k + lam_f d2 f_quad: z_k = (y_k, s) = Z_k xe, Z_k constant (y_k
-        is linear in x and does not depend on s: the Taylor coefficients are in normalized
-        time, s scales them inside the instant function)."""
-        pl = self.pl
-        N, ny = pl.N, self.ny
-        m = self._sizes[3]
-        Ytau, X, P, s, yawp, TP, _ = pl._deriv_args
-        pp = pl.nlp["p"]
-        nx = X.numel()
-        i = pl.npar - 1  # s's slot in the parameters (see mintime._free_solver)
-        Xe = ca.MX.sym("Xe", nx + 1)
-        pe = ca.MX.sym("pe", pp.numel())
-        pe_s = ca.vertcat(pe[:i], Xe[nx], pe[i + 1:])
-        ref = pl.form_ref if self.formation else ca.MX(self._sizes[4], N)
-        parts = ca.Function("free_parts", [X, pp], [Ytau, yawp, TP, ref, pl._f_quad])
-        Yt, yw, th, rf, fq = parts(Xe[:nx], pe_s)
-        se = Xe[nx]
-        lam_f = ca.MX.sym("lam_f")
-        lam_g = ca.MX.sym("lam_g", pl.nlp["g"].sparsity())
-        LAM = ca.reshape(lam_g[:m * N], m, N)
-        a = lam_f * (pl._form_weight / FORMATION_LENGTH ** 2 if self.formation else 0.0)
-        Hs = hk.map(N)(Yt, ca.repmat(se, 1, N), ca.repmat(yw, 1, N), ca.repmat(th, 1, N),
-                       LAM, ca.repmat(a, 1, N), rf)  # (ny + 1, (ny + 1) N)
-        JY = sp.csr_matrix(np.asarray(ca.densify(taylor_jacobian(Ytau, X, P))))  # (ny N, nx)
-        # Z: per instant, its ny rows of JY (no s column), then the row of s
-        es = sp.csr_matrix(([1.0], ([0], [nx])), shape=(1, nx + 1))
-        rows = []
-        for k in range(N):
-            rows += [sp.hstack([JY[k * ny:(k + 1) * ny], sp.csr_matrix((ny, 1))]), es]
-        Z = _dm(sp.vstack(rows).tocsc())
-        blocks = ca.diagcat(*ca.horzsplit(Hs, ny + 1))
-        H = ca.mtimes([Z.T, blocks, Z]) + lam_f * ca.hessian(fq, Xe)[0]
-        return ca.Function("nlp_hess_free", [Xe, pe, lam_f, lam_g], [ca.triu(H)],
-                           ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
-
-
-def _dm(S) -> ca.DM:
-    """A scipy CSC matrix as a sparse CasADi DM."""
-    S = sp.csc_matrix(S)
-    S.eliminate_zeros()
-    return ca.DM(ca.Sparsity(S.shape[0], S.shape[1], S.indptr.tolist(), S.indices.tolist()),
-                 S.data.tolist())

@@ -26,7 +26,7 @@ from ..plan import dense_check
 from .callbacks import Progress
 from .ladder import solve_cold
 
-__all__ = ["solve_free_duration", "SHORTER"]
+__all__ = ["solve_free_duration", "free_hessian", "SHORTER"]
 
 SHORTER = 0.95  # the shorter check's fraction of the found duration
 SHORTER_CAP = 60  # iterations of the shorter check's solve
@@ -42,8 +42,8 @@ def _free_solver(planner, exact: bool = False):
     if cache is None:
         cache = planner._free_nlp = {}
     # with the exact Hessian: the per-instant one in (y, s), compiled, when cached (see
-    # .hessian.ExactHessian.free_function; else CasADi's AD of the whole graph)
-    hess = planner.exact_hessian.free_function() if exact and not \
+    # .hessian_free; else CasADi's AD of the whole graph)
+    hess = free_hessian(planner).function() if exact and not \
         planner.problem.solver["expand"] else None
     key = (exact, planner.derivs.compiled, hess is not None)
     if key not in cache:
@@ -83,6 +83,15 @@ def _free_solver(planner, exact: bool = False):
         cache[key] = ca.nlpsol("planner_free_T", "ipopt",
                                {"x": Xe, "p": pe, "f": fe, "g": ge}, opts)
     return cache[key]
+
+
+def free_hessian(planner):
+    """The planner's :class:`.hessian_free.FreeDurationHessian` (built once)."""
+    h = getattr(planner, "_free_hess", None)
+    if h is None:
+        from .hessian_free import FreeDurationHessian
+        h = planner._free_hess = FreeDurationHessian(planner)
+    return h
 
 
 def _canonical(v: np.ndarray, digits: int = 8) -> np.ndarray:

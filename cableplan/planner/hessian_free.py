@@ -1,0 +1,162 @@
+"""The exact Lagrangian Hessian of the free-duration NLP (:mod:`.mintime`), instant by instant.
+
+The free-duration NLP makes s = 1/T one more variable.  The instants' Taylor coefficients
+``y_k`` are in normalized time and do not depend on s (s scales them inside the per-instant
+function), so ``z_k = (y_k, s)`` is a constant matrix ``Z_k`` times the variables ``(x, s)``
+and the Hessian of the Lagrangian is, as for the fixed duration (:mod:`.hessian`),
+
+    lam_f d2 f_quad + sum_k Z_k^T H_k Z_k,   H_k = d2/dz2 [lam_k^T g_k + lam_f phi_k](z_k),
+
+with ``H_k`` from CasADi's symbolic second derivative of the flatness map at one instant, in
+``(y, s)``, compiled once per topology (:mod:`cableplan.compiled`, in the background the first
+time; until then CasADi's Hessian of the whole free NLP serves).  Measured on c1_min_time
+(scripts/bench_free_hessian.py, results/free_hessian.md): the exact-Hessian solves 8.3 s ->
+2.1 s, the whole solve 13.5 s -> 6.7 s, the same duration to 10 digits and the same
+iterations.  Not with a thrust term (its weight T / N depends on s): CasADi's Hessian serves.
+
+Its own module (and source digest): editing it does not invalidate the fixed-duration
+Hessian's compiled libraries, whose key holds :mod:`.hessian`'s source.
+"""
+from __future__ import annotations
+
+import hashlib
+import logging
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import scipy.sparse as sp
+
+from ..compiled import compile_functions
+from .hessian import MAX_INSTRUCTIONS
+from .objective import FORMATION_LENGTH, taylor_jacobian
+
+__all__ = ["FreeDurationHessian"]
+
+log = logging.getLogger("cableplan")
+_SOURCE_DIGEST = hashlib.sha1(Path(__file__).read_bytes()).hexdigest()
+
+
+class FreeDurationHessian:
+    """``hess_lag`` of a :class:`~cableplan.planner.nlp.Planner`'s free-duration NLP
+    (variables ``(x, s)``, the parameters with s's slot unused, see mintime._free_solver)."""
+
+    def __init__(self, planner):
+        self.pl = planner
+        inst = planner.inst
+        self.ny = inst.size1_in(0)
+        self.formation = planner._form_resid is not None
+        self.thrust = planner.problem.objective["thrust"] > 0
+        self._sizes = (self.ny, inst.size1_in(2), inst.size1_in(3), inst.size1_out(0),
+                       inst.size1_out(2))
+        self.key = f"{inst.serialize()}|formation={self.formation}|{_SOURCE_DIGEST}"
+        self.name = f"cp_hf_{hashlib.sha1(self.key.encode()).hexdigest()[:10]}"
+        self._fn = None
+        self._lib_fn = None
+        self.pending = False
+        self._functions = {}
+
+    def _build_instant(self) -> ca.Function:
+        """(y, s, yaw, theta, lam, a, ref) -> d2/d(y, s)2 [lam^T g + a |rel - ref|^2] at one
+        instant ((ny + 1) x (ny + 1), symmetric; s last)."""
+        ny, nyaw, nth, m, nrel = self._sizes
+        y, s = ca.SX.sym("y", ny), ca.SX.sym("s")
+        yaw, th = ca.SX.sym("yaw", nyaw), ca.SX.sym("theta", nth)
+        lam = ca.SX.sym("lam", m)
+        a = ca.SX.sym("a")
+        ref = ca.SX.sym("ref", nrel)
+        g, _, rel = self.pl.inst(y, s, yaw, th)
+        phi = ca.dot(lam, g)
+        if self.formation:
+            phi += a * ca.sumsqr(rel - ref)
+        H = ca.hessian(phi, ca.vertcat(y, s))[0]
+        return ca.Function(self.name, [y, s, yaw, th, lam, a, ref], [H])
+
+    def instant(self) -> ca.Function:
+        """The per-instant Hessian (built once)."""
+        if self._fn is None:
+            self._fn = self._build_instant()
+        return self._fn
+
+    def function(self) -> ca.Function | None:
+        """The free NLP's ``hess_lag`` (xe, pe, lam_f, lam_g) with the compiled per-instant
+        Hessian, when cached (else None: CasADi's Hessian serves; a background compile is
+        started).  None too with a thrust term (its weight T / N depends on s)."""
+        if self.thrust or not self._ready():
+            return None
+        if True not in self._functions:
+            self._functions[True] = self.assemble(self._lib_fn)
+        return self._functions[True]
+
+    def interpreted(self) -> ca.Function:
+        """The same ``hess_lag`` with the per-instant Hessian interpreted (for the tests)."""
+        if False not in self._functions:
+            self._functions[False] = self.assemble(self.instant())
+        return self._functions[False]
+
+    def _ready(self) -> bool:
+        pl = self.pl
+        if self._lib_fn is not None:
+            return True
+        if not pl.compile_mode or pl.problem.solver["expand"] or not pl.derivs.compiled:
+            return False
+        from ..compiled import _path
+        cached = _path("cableplan_hessian", self.key).is_file()
+        if self.pending and not cached:
+            return False
+        if not cached and self.instant().n_instructions() > MAX_INSTRUCTIONS:
+            return False  # gcc would take minutes: CasADi's Hessian serves
+        try:
+            lib = compile_functions("cableplan_hessian", lambda: [self.instant()],
+                                    wait=False, key=self.key, names=[self.name])
+        except Exception as exc:  # no compiler, read-only cache, an earlier failure
+            log.info("planner: no compiled free-duration Hessian (%s)", exc)
+            return False
+        if lib.get("pending"):
+            self.pending = True
+            return False
+        self._lib_fn = lib[self.name]
+        return True
+
+    def assemble(self, hk: ca.Function) -> ca.Function:
+        """sum_k Z_k^T H_k Z_k + lam_f d2 f_quad (see the module) with the per-instant
+        Hessian ``hk``."""
+        pl = self.pl
+        N, ny = pl.N, self.ny
+        m = self._sizes[3]
+        Ytau, X, P, _, yawp, TP, _ = pl._deriv_args
+        pp = pl.nlp["p"]
+        nx = X.numel()
+        i = pl.npar - 1  # s's slot in the parameters (see mintime._free_solver)
+        Xe = ca.MX.sym("Xe", nx + 1)
+        pe = ca.MX.sym("pe", pp.numel())
+        pe_s = ca.vertcat(pe[:i], Xe[nx], pe[i + 1:])
+        ref = pl.form_ref if self.formation else ca.MX(self._sizes[4], N)
+        parts = ca.Function("free_parts", [X, pp], [Ytau, yawp, TP, ref, pl._f_quad])
+        Yt, yw, th, rf, fq = parts(Xe[:nx], pe_s)
+        se = Xe[nx]
+        lam_f = ca.MX.sym("lam_f")
+        lam_g = ca.MX.sym("lam_g", pl.nlp["g"].sparsity())
+        LAM = ca.reshape(lam_g[:m * N], m, N)
+        a = lam_f * (pl._form_weight / FORMATION_LENGTH ** 2 if self.formation else 0.0)
+        Hs = hk.map(N)(Yt, ca.repmat(se, 1, N), ca.repmat(yw, 1, N), ca.repmat(th, 1, N),
+                       LAM, ca.repmat(a, 1, N), rf)  # (ny + 1, (ny + 1) N)
+        JY = sp.csr_matrix(np.asarray(ca.densify(taylor_jacobian(Ytau, X, P))))  # (ny N, nx)
+        # Z: per instant, its ny rows of JY (no s column), then the row of s
+        es = sp.csr_matrix(([1.0], ([0], [nx])), shape=(1, nx + 1))
+        rows = []
+        for k in range(N):
+            rows += [sp.hstack([JY[k * ny:(k + 1) * ny], sp.csr_matrix((ny, 1))]), es]
+        Z = _dm(sp.vstack(rows).tocsc())
+        blocks = ca.diagcat(*ca.horzsplit(Hs, ny + 1))
+        H = ca.mtimes([Z.T, blocks, Z]) + lam_f * ca.hessian(fq, Xe)[0]
+        return ca.Function("nlp_hess_free", [Xe, pe, lam_f, lam_g], [ca.triu(H)],
+                           ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
+
+
+def _dm(S) -> ca.DM:
+    """A scipy CSC matrix as a sparse CasADi DM."""
+    S = sp.csc_matrix(S)
+    S.eliminate_zeros()
+    return ca.DM(ca.Sparsity(S.shape[0], S.shape[1], S.indptr.tolist(), S.indices.tolist()),
+                 S.data.tolist())
