@@ -10,18 +10,19 @@ and the Hessian of the Lagrangian is, as for the fixed duration (:mod:`.hessian`
 with ``H_k`` from CasADi's symbolic second derivative of the flatness map at one instant, in
 ``(y, s)``, compiled once per topology (:mod:`cableplan.compiled`, in the background the first
 time; until then CasADi's Hessian of the whole free NLP serves).  Measured on c1_min_time
-(scripts/bench_free_hessian.py, results/free_hessian.md): the exact-Hessian solves 8.3 s ->
-2.1 s, the whole solve 13.5 s -> 6.7 s, the same duration to 10 digits and the same
+(scripts/bench_free_hessian.py, results/free_hessian.md): the exact-Hessian solves 8.2 s ->
+2.5 s, the whole solve 13.4 s -> 7.7 s, the same duration to 10 digits and the same
 iterations.  Not with a thrust term (its weight T / N depends on s): CasADi's Hessian serves.
 
-Its own module (and source digest): editing it does not invalidate the fixed-duration
-Hessian's compiled libraries, whose key holds :mod:`.hessian`'s source.
+Its own module: editing it does not invalidate the fixed-duration Hessian's compiled
+libraries, whose key holds :mod:`.hessian`'s whole source; this one's key holds the
+per-instant function and the source of the method that differentiates it.
 """
 from __future__ import annotations
 
 import hashlib
+import inspect
 import logging
-from pathlib import Path
 
 import casadi as ca
 import numpy as np
@@ -34,7 +35,6 @@ from .objective import FORMATION_LENGTH, taylor_jacobian
 __all__ = ["FreeDurationHessian"]
 
 log = logging.getLogger("cableplan")
-_SOURCE_DIGEST = hashlib.sha1(Path(__file__).read_bytes()).hexdigest()
 
 
 class FreeDurationHessian:
@@ -49,7 +49,11 @@ class FreeDurationHessian:
         self.thrust = planner.problem.objective["thrust"] > 0
         self._sizes = (self.ny, inst.size1_in(2), inst.size1_in(3), inst.size1_out(0),
                        inst.size1_out(2))
-        self.key = f"{inst.serialize()}|formation={self.formation}|{_SOURCE_DIGEST}"
+        # the library's key: the per-instant function and the code that differentiates it
+        # (not this file's whole source: a comment edited elsewhere here would make every
+        # cached library miss)
+        code = inspect.getsource(FreeDurationHessian._build_instant)
+        self.key = f"{inst.serialize()}|formation={self.formation}|{code}"
         self.name = f"cp_hf_{hashlib.sha1(self.key.encode()).hexdigest()[:10]}"
         self._fn = None
         self._lib_fn = None
