@@ -29,7 +29,8 @@ from pathlib import Path
 
 import casadi as ca
 
-__all__ = ["cache_dir", "compiler", "compile_functions", "building", "background_allowed"]
+__all__ = ["cache_dir", "compiler", "compile_functions", "building", "background_allowed",
+           "env_switch"]
 
 log = logging.getLogger("cableplan")
 
@@ -45,11 +46,16 @@ def cache_dir() -> Path:
     return ((Path(xdg).expanduser() if xdg else Path.home() / ".cache") / "cableplan").resolve()
 
 
-def background_allowed() -> bool:
-    """Whether ``wait=False`` may start gcc in the background (CABLEPLAN_BACKGROUND_COMPILE
-    unset, or anything but 0/false/no/off)."""
-    v = os.environ.get("CABLEPLAN_BACKGROUND_COMPILE", "1").strip().lower()
+def env_switch(name: str) -> bool:
+    """An on/off environment switch: on when unset or anything but 0/false/no/off."""
+    v = os.environ.get(name, "1").strip().lower()
     return v not in ("0", "false", "no", "off")
+
+
+def background_allowed() -> bool:
+    """Whether ``wait=False`` may start gcc in the background (CABLEPLAN_BACKGROUND_COMPILE,
+    see :func:`env_switch`)."""
+    return env_switch("CABLEPLAN_BACKGROUND_COMPILE")
 
 
 def compiler() -> str | None:

@@ -63,9 +63,7 @@ def _one(data, mode, limit, tmp, tag) -> dict:
     s.update(time_limit=limit, compile="auto", feasible_sqp=mode == MODES[0])
     res = rob.solve_in_subprocess(d, limit + 30.0, Path(tmp), tag)
     chk = res.get("check") or {}
-    wall = res.get("wall_s")
-    if res.get("child_wall_s") is not None and res.get("import_and_load_s") is not None:
-        wall = res["child_wall_s"] - res["import_and_load_s"]
+    wall = rob.solve_wall(res)
     att = res.get("attempts") or [{}]
     clean = res.get("verdict") == "solved" and bool(chk) and max(chk.values()) <= 0.0
     return dict(verdict=res.get("verdict"), clean=clean,

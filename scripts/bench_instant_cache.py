@@ -35,12 +35,6 @@ rob = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(rob)
 
 
-def _wall(res):
-    if res.get("child_wall_s") is not None and res.get("import_and_load_s") is not None:
-        return res["child_wall_s"] - res["import_and_load_s"]
-    return res.get("wall_s")
-
-
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=100)
@@ -89,7 +83,7 @@ def main(argv=None) -> int:
                     os.environ.pop("CABLEPLAN_INSTANT_CACHE", None)
                 res[arm] = rob.solve_in_subprocess(data, a.limit + 30.0, Path(tmp),
                                                    f"{arm}{i}")
-            r = dict(name=name, cached_s=_wall(res["cached"]), built_s=_wall(res["built"]),
+            r = dict(name=name, cached_s=rob.solve_wall(res["cached"]), built_s=rob.solve_wall(res["built"]),
                      cached_source=res["cached"].get("instant_source"),
                      built_source=res["built"].get("instant_source"),
                      iterations=(res["cached"].get("iterations"), res["built"].get("iterations")),

@@ -122,6 +122,14 @@ def solve_in_subprocess(problem: dict, timeout: float, work: Path, tag: str) -> 
     return res
 
 
+def solve_wall(res: dict):
+    """The wall time of a solve_in_subprocess result without the interpreter start and the
+    imports (the child's own clock); a killed child: the whole subprocess time."""
+    if res.get("child_wall_s") is not None and res.get("import_and_load_s") is not None:
+        return res["child_wall_s"] - res["import_and_load_s"]
+    return res.get("wall_s")
+
+
 def _last_iteration(text: str):
     """(iterations, infeasibility) of the last progress line ``iter N objective F
     infeasibility V`` in a child's stderr, or None.  N counts IPOPT iterations of the current

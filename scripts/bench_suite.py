@@ -111,9 +111,7 @@ def _reason(res) -> str:
 
 
 def _row(name, res, meta):
-    wall = res.get("wall_s")  # a killed child: the whole subprocess time
-    if res.get("child_wall_s") is not None and res.get("import_and_load_s") is not None:
-        wall = res["child_wall_s"] - res["import_and_load_s"]
+    wall = rob.solve_wall(res)
     return dict(name=name, **meta, verdict=res.get("verdict"), ok=_ok(res),
                 optimal=_ok(res) and str(res.get("status", "")) == "solved",
                 wall_s=wall, solve_time_s=res.get("solve_time_s"),

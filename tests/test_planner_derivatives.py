@@ -43,6 +43,15 @@ def _point(pl, seed):
     return x, p
 
 
+def _compile_o0(monkeypatch, build, key, name):
+    """A per-instant Hessian compiled here, waiting for gcc, without optimization (-O0: its
+    own cache entry; what is checked is the generated code, not the optimizer)."""
+    from cableplan import compiled as cc
+    monkeypatch.setattr(cc, "FLAGS", ("-O0",) + cc.FLAGS[1:])
+    return cc.compile_functions("cableplan_hessian", lambda: [build()], key=key,
+                                names=[name])[name]
+
+
 def _free_point(pl, seed):
     """A random (x, s) near the guess of a free-duration planner at T = 2 s, s = 1/1.7 away
     from the parameters' 1/T, and the parameter vector."""
@@ -255,11 +264,8 @@ def test_exact_hessian_matches_casadi_ad(which, weights, compiled, monkeypatch):
     # the compiled per-instant Hessian (built here directly, waiting for gcc) gives the same;
     # compiled without optimization (-O0, its own cache entry: gcc -O1 takes a minute on
     # this library, and what is checked is the generated code, not the optimizer)
-    from cableplan import compiled as cc
-    monkeypatch.setattr(cc, "FLAGS", ("-O0",) + cc.FLAGS[1:])
-    lib = cc.compile_functions("cableplan_hessian", lambda: [eh._instant()], key=eh.key,
-                               names=[eh.name])
-    H3 = np.asarray(ca.densify(eh._assemble(lib[eh.name])(x, p, 0.8, lam)))
+    hk = _compile_o0(monkeypatch, eh._instant, eh.key, eh.name)
+    H3 = np.asarray(ca.densify(eh._assemble(hk)(x, p, 0.8, lam)))
     np.testing.assert_allclose(H3, H1, rtol=1e-12, atol=1e-12 * np.abs(H1).max())
 
 
@@ -326,9 +332,6 @@ def test_free_duration_exact_hessian_matches_casadi_ad(weights, monkeypatch):
     if weights:
         return
     # compiled (-O0, its own cache entry: gcc takes about 20 s on it), the same numbers
-    from cableplan import compiled as cc
-    monkeypatch.setattr(cc, "FLAGS", ("-O0",) + cc.FLAGS[1:])
-    lib = cc.compile_functions("cableplan_hessian", lambda: [eh.instant()], key=eh.key,
-                               names=[eh.name])
-    H3 = np.asarray(ca.densify(eh.assemble(lib[eh.name])(xe, p, 0.8, lam)))
+    hk = _compile_o0(monkeypatch, eh.instant, eh.key, eh.name)
+    H3 = np.asarray(ca.densify(eh.assemble(hk)(xe, p, 0.8, lam)))
     np.testing.assert_allclose(H3, H1, rtol=1e-12, atol=1e-12 * np.abs(H1).max())

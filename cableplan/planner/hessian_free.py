@@ -145,22 +145,16 @@ class FreeDurationHessian:
         a = lam_f * (pl._form_weight / FORMATION_LENGTH ** 2 if self.formation else 0.0)
         Hs = hk.map(N)(Yt, ca.repmat(se, 1, N), ca.repmat(yw, 1, N), ca.repmat(th, 1, N),
                        LAM, ca.repmat(a, 1, N), rf)  # (ny + 1, (ny + 1) N)
+        from .nlp import _sparse_dm
         JY = sp.csr_matrix(np.asarray(ca.densify(taylor_jacobian(Ytau, X, P))))  # (ny N, nx)
         # Z: per instant, its ny rows of JY (no s column), then the row of s
         es = sp.csr_matrix(([1.0], ([0], [nx])), shape=(1, nx + 1))
         rows = []
         for k in range(N):
             rows += [sp.hstack([JY[k * ny:(k + 1) * ny], sp.csr_matrix((ny, 1))]), es]
-        Z = _dm(sp.vstack(rows).tocsc())
+        Z = _sparse_dm(sp.vstack(rows).tocsc())
         blocks = ca.diagcat(*ca.horzsplit(Hs, ny + 1))
         H = ca.mtimes([Z.T, blocks, Z]) + lam_f * ca.hessian(fq, Xe)[0]
         return ca.Function("nlp_hess_free", [Xe, pe, lam_f, lam_g], [ca.triu(H)],
                            ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
 
-
-def _dm(S) -> ca.DM:
-    """A scipy CSC matrix as a sparse CasADi DM."""
-    S = sp.csc_matrix(S)
-    S.eliminate_zeros()
-    return ca.DM(ca.Sparsity(S.shape[0], S.shape[1], S.indptr.tolist(), S.indices.tolist()),
-                 S.data.tolist())

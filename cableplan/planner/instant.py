@@ -78,8 +78,8 @@ def instant_key(problem, families) -> str:
 
 
 def _disk_enabled() -> bool:
-    v = os.environ.get("CABLEPLAN_INSTANT_CACHE", "1").strip().lower()
-    return v not in ("0", "false", "no", "off")
+    from ..compiled import env_switch
+    return env_switch("CABLEPLAN_INSTANT_CACHE")
 
 
 def _path(key: str) -> Path:

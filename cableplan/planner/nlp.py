@@ -105,8 +105,14 @@ def resolve_segments(problem) -> tuple[int, int]:
     return deg, seg
 
 
-def _sparse_dm(M: np.ndarray) -> ca.DM:
-    S = sp.csc_matrix(np.where(np.abs(M) < 1e-300, 0.0, M))
+def _sparse_dm(M) -> ca.DM:
+    """A numpy array (entries below 1e-300 dropped) or a scipy sparse matrix (explicit zeros
+    dropped) as a sparse CasADi DM."""
+    if sp.issparse(M):
+        S = sp.csc_matrix(M)
+        S.eliminate_zeros()
+    else:
+        S = sp.csc_matrix(np.where(np.abs(M) < 1e-300, 0.0, M))
     return ca.DM(ca.Sparsity(S.shape[0], S.shape[1], S.indptr.tolist(), S.indices.tolist()),
                  S.data.tolist())
 
