@@ -124,7 +124,7 @@ def test_numbers_share_the_entry_and_the_entry_is_their_function(cache, mass, st
     assert np.allclose(pl.instant_rows[0][fam == "tension"], tmin * 1.02 + 1e-5)
     assert np.allclose(pl.instant_rows[0][fam == "floor"], floor + 1e-3)
     assert np.isclose(pl.instant_rows[1][fam == "thrust"][0], tmax - 0.005 * tmax)
-    assert np.isclose(pl.instant_rows[1][fam == "body_rate"][0], (brate * 0.99) ** 2)
+    assert np.isclose(pl.instant_rows[1][fam == "body_rate"][0], np.hypot(brate * 0.99, 1.0))
     off, size = pl.param_offsets["collision"]
     assert np.allclose(pl.theta[off:off + size], fams[[c.family for c in fams].index(
         "collision")].params())

@@ -6,7 +6,16 @@ import numpy as np
 
 from .base import Constraint
 
-__all__ = ["BodyRateConstraint"]
+__all__ = ["BodyRateConstraint", "SMOOTH"]
+
+#: rad/s.  The row is sqrt(|omega|^2 + SMOOTH^2) <= sqrt(limit^2 + SMOOTH^2): the same set as
+#: |omega| <= limit, in rad/s (smooth at rest, where |omega| is not).  The squared norm it
+#: replaces was in rad^2/s^2: a 3 % excess of a 10 rad/s limit read as a violation of 6, and
+#: the feasible SQP rejects every trial step whose rows are violated by more than 1 after one
+#: correction, so its trust region shrank on every step that brought the rate near the
+#: limit (measured on c1_sphere_low: 79 iterations with the squared norm, 23 with this row,
+#: the same optimum; 33 with no body-rate limit at all)
+SMOOTH = 1.0
 
 
 class BodyRateConstraint(Constraint):
@@ -26,10 +35,12 @@ class BodyRateConstraint(Constraint):
 
     def bounds(self):
         return ([-np.inf] * len(self.robots),
-                [(r.body_rate_max * (1 - self.margin)) ** 2 for r in self.robots])
+                [float(np.hypot(r.body_rate_max * (1 - self.margin), SMOOTH))
+                 for r in self.robots])
 
     def rows(self, J, p=None):
-        ex = [ca.sumsqr(J["robots"][r.name]["omega"].c[0]) for r in self.robots]
+        ex = [ca.sqrt(ca.sumsqr(J["robots"][r.name]["omega"].c[0]) + SMOOTH ** 2)
+              for r in self.robots]
         return (ex, *self.bounds())
 
     def worst(self, S):
