@@ -4,10 +4,10 @@ Each generated problem of the benchmark suite (``generate_problem(seed, "suite")
 in a fresh process twice in a row, once with the cache (filled beforehand, as by a first run
 of that structure) and once with ``CABLEPLAN_INSTANT_CACHE=0`` (the function built again),
 in alternating order; everything else as scripts/bench_suite.py's timed runs (``compile:
-auto`` on the compile cache, no background compiles, ``time_limit`` LIMIT).  The machine is shared and noisy: the two
-arms of a problem run back to back, so their ratio is the measurement.  Problems whose
-suite-benchmark wall was over SLOW seconds are left out (their walls are far above the
-median either way; listed in the report).
+auto`` on the compile cache, no background compiles, ``time_limit`` LIMIT).  The machine is
+shared and noisy: the two arms of a problem run back to back, so their ratio is the
+measurement.  Problems whose suite-benchmark wall was over SLOW seconds are left out (their
+walls are far above the median either way; listed in the report).
 
 Writes OUT.md and OUT.json (default results/instant_cache).
 
@@ -83,7 +83,8 @@ def main(argv=None) -> int:
                     os.environ.pop("CABLEPLAN_INSTANT_CACHE", None)
                 res[arm] = rob.solve_in_subprocess(data, a.limit + 30.0, Path(tmp),
                                                    f"{arm}{i}")
-            r = dict(name=name, cached_s=rob.solve_wall(res["cached"]), built_s=rob.solve_wall(res["built"]),
+            r = dict(name=name, cached_s=rob.solve_wall(res["cached"]),
+                     built_s=rob.solve_wall(res["built"]),
                      cached_source=res["cached"].get("instant_source"),
                      built_source=res["built"].get("instant_source"),
                      iterations=(res["cached"].get("iterations"), res["built"].get("iterations")),

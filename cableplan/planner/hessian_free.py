@@ -157,4 +157,3 @@ class FreeDurationHessian:
         H = ca.mtimes([Z.T, blocks, Z]) + lam_f * ca.hessian(fq, Xe)[0]
         return ca.Function("nlp_hess_free", [Xe, pe, lam_f, lam_g], [ca.triu(H)],
                            ["x", "p", "lam_f", "lam_g"], ["triu_hess_gamma_x_x"])
-
