@@ -14,7 +14,7 @@ collision-free front end follow the equilibrium manifold.
 from __future__ import annotations
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
+from scipy.linalg.lapack import dpotrf, dpotrs
 from scipy.optimize import minimize
 
 from .errors import EquilibriumError
@@ -81,8 +81,10 @@ class Statics:
         self.weight = system.gravity * np.asarray(system.masses, float)
         # the constant force on each point the springs balance: its weight (m g e3) at rest;
         # in a moving frame, m (g e3 + a) + c v (see :meth:`solve`'s ``loads``)
-        self.loads = np.zeros((n, 3))
-        self.loads[:, 2] = self.weight
+        loads = np.zeros((n, 3))
+        loads[:, 2] = self.weight
+        self.loads = loads
+        self._eye3 = np.eye(3)
         # position in the free-variable vector of each segment end (-1: held or anchor)
         idx = -np.ones(n + 1, dtype=int)
         idx[self.free] = np.arange(self.free.size)
@@ -112,24 +114,38 @@ class Statics:
                              np.array(segs, dtype=int))
 
     # -- energy ---------------------------------------------------------------------------
+    @property
+    def loads(self) -> np.ndarray:
+        return self._loads
+
+    @loads.setter
+    def loads(self, value):
+        self._loads = np.asarray(value, float)
+        self._loads_free = self._loads[self.free]
+        self._load_scale = max(1.0, float(np.abs(self._loads).max()))
+
     def _positions(self, P):
-        """(S, 3) segment vectors d_s = P[b] - P[a] (the anchor for a = -1)."""
-        Q = np.concatenate([self._anchor_row, P])
-        return Q[self.sb + 1] - Q[self.sa + 1]
+        """(S, 3) segment vectors d_s = P[b] - P[a] (the anchor for a = -1): the segments are
+        the chain's, in order (b = a + 1)."""
+        d = P[1:] - P[:-1]
+        if self.anchor is None:
+            return d
+        return np.concatenate([(P[0] - self.anchor)[None], d])
 
     def energy(self, P: np.ndarray, hessian: bool = True):
         """(E, grad (3 m,), H (3 m, 3 m) or None) over the m free points of positions P (n, 3)."""
         d = self._positions(P)
         L = np.sqrt(np.einsum("ij,ij->i", d, d))
-        E = float(np.sum(self.loads[self.free] * P[self.free])) + 0.5 * float(
-            self.k @ (L - self.l) ** 2)
-        gs = (self.k * (1.0 - self.l / L))[:, None] * d  # dE/d(d_s)
-        grad = self._inc.T @ gs + self.loads[self.free]
+        stretch = L - self.l
+        E = float(np.einsum("ij,ij->", self._loads_free, P[self.free])) + 0.5 * float(
+            self.k @ (stretch * stretch))
+        kt = self.k * (1.0 - self.l / L)
+        gs = kt[:, None] * d  # dE/d(d_s)
+        grad = self._inc.T @ gs + self._loads_free
         if not hessian:
             return E, grad.ravel(), None
-        eye = np.eye(3)
-        Hd = (self.k * (1.0 - self.l / L))[:, None, None] * eye + \
-            (self.k * self.l / L ** 3)[:, None, None] * d[:, :, None] * d[:, None, :]
+        Hd = (self.k * self.l / L ** 3)[:, None, None] * (d[:, :, None] * d[:, None, :])
+        Hd += kt[:, None, None] * self._eye3
         idx, sign, seg = self._hess_layout
         m = self.free.size
         H = np.bincount(idx, weights=sign * Hd.reshape(-1, 9)[seg].ravel(),
@@ -170,7 +186,7 @@ class Statics:
             P[i] = p
         if self.free.size == 0:
             return P
-        scale = max(1.0, float(np.abs(self.loads).max()))
+        scale = self._load_scale
         H = self._newton(P, tol * scale, max_iter)
         if H is None:  # a hard start (a far guess): scipy's trust region, then Newton again
             P = self._trust_region(P if guess is not None else
@@ -179,44 +195,46 @@ class Statics:
         if H is None or not np.all(np.isfinite(P)):
             raise EquilibriumError("the statics did not converge: no rest shape for these "
                                    "robot positions")
-        if np.linalg.eigvalsh(H).min() < -1e-9:
+        # stable: the Hessian positive definite (its Cholesky exists, a few microseconds),
+        # or semi-definite to rounding (the eigenvalues, only when the Cholesky fails)
+        if dpotrf(H)[1] != 0 and np.linalg.eigvalsh(H).min() < -1e-9:
             raise EquilibriumError("the rest shape for these robot positions is unstable")
         return P
 
     def _newton(self, P, gtol, max_iter):
         """In place: damped Newton on the free points; the energy's Hessian at the converged
-        P when |grad| <= gtol, else None."""
+        P when |grad| <= gtol, else None.  A trial point's energy is evaluated with its
+        gradient and Hessian: accepted (nearly always the full step), they are the next
+        iteration's, one evaluation per Newton step instead of two."""
         free = self.free
+        E, g, H = self.energy(P)
         for _ in range(max_iter):
-            E, g, H = self.energy(P)
             gn = np.abs(g).max()
             if not np.isfinite(gn):
                 return None
             if gn <= gtol:
                 return H
             shift = 0.0
-            for _ in range(30):
-                try:
-                    c = cho_factor(H + shift * np.eye(H.shape[0]) if shift else H,
-                                   check_finite=False)
+            for _ in range(30):  # LAPACK's Cholesky directly (scipy's wrappers cost more
+                c, info = dpotrf(H + shift * np.eye(H.shape[0]) if shift else H)  # than it)
+                if info == 0:
                     break
-                except np.linalg.LinAlgError:
-                    shift = max(2.0 * shift, 1e-6 * max(1.0, np.abs(H).max()))
+                shift = max(2.0 * shift, 1e-6 * max(1.0, np.abs(H).max()))
             else:
                 return None
-            step = -cho_solve(c, g, check_finite=False).reshape(-1, 3)
+            step = -dpotrs(c, g)[0].reshape(-1, 3)
             x0 = P[free].copy()
             t, slope = 1.0, float(g @ step.ravel())
             while t > 1e-10:
                 P[free] = x0 + t * step
-                E1 = self.energy(P, hessian=False)[0]
+                E1, g1, H1 = self.energy(P)
                 if np.isfinite(E1) and E1 <= E + 1e-4 * t * slope + 1e-15 * abs(E):
                     break
                 t *= 0.5
             else:
                 P[free] = x0
                 return None
-        E, g, H = self.energy(P)
+            E, g, H = E1, g1, H1
         return H if np.abs(g).max() <= gtol else None
 
     def _trust_region(self, P):

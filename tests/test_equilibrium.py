@@ -185,3 +185,25 @@ def test_anchored_rest_shape_reaches_the_anchor():
     assert np.linalg.norm(P[0]) < np.linalg.norm(P[3])
     net = hand_forces(s, P, 0 * P)
     assert np.abs(net[_free(s)]).max() < 1e-10
+
+
+def test_an_upright_chain_is_an_unstable_rest_shape():
+    """A free end balanced straight above its robot (each spring compressed by the weight it
+    carries) is an equilibrium with a zero gradient but an indefinite Hessian: the solve
+    started on it reports it unstable, never returns it; from a hanging guess it returns the
+    stable shape below the robot."""
+    from cableplan.equilibrium import Statics
+    s = chain(4, {1: 0.032})
+    st = Statics(s)
+    P = np.zeros((4, 3))
+    P[0] = [0.0, 0.0, 1.0]
+    for q in range(1, 4):  # segment q carries the points q+1..n above it
+        carried = G * s.masses[q:].sum()
+        P[q] = P[q - 1] + [0.0, 0.0, s.rest_lengths[q - 1] - carried / s.stiffness[q - 1]]
+    g = st.energy(P)[1]
+    assert np.abs(g).max() < 1e-12  # an equilibrium
+    with pytest.raises(EquilibriumError, match="unstable"):
+        st.solve({"r1": P[0]}, guess=P, tol=1e-9)
+    hang = st.solve({"r1": P[0]}, guess=P * [1, 1, -1] + [0, 0, 2.0])
+    assert np.all(np.diff(hang[:, 2]) < 0)
+    assert np.linalg.eigvalsh(st.energy(hang)[2]).min() > 0

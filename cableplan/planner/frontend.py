@@ -13,8 +13,10 @@ so does this one:
   by a margin (:class:`RestChecker`): each cable point and points along each segment clear every
   obstacle by the clearances, tensions stay above tension_min, hover thrust and tilt stay within
   the robots' limits, robots keep their separation and stay above the floor;
-* motions are checked at a fine resolution (about 1 cm of robot motion), each state's statics
-  warm-started from the last (continuation along the motion);
+* motions are checked at a fine resolution (2.5 cm of robot motion), the end first, then
+  the states between in order, each state's statics warm-started from the last
+  (continuation along the motion) and the limits checked on stacks of states
+  (:meth:`RestChecker.motion_valid`, OMPL's motion validator here);
 * OMPL's RRT-Connect (bidirectional, fast in high dimension) finds a path, :func:`shortcut`
   drops the vertices a straight valid motion can skip; the corners are then rounded by a moving
   average and the rounded path is checked again (rounding less when it fails).  By default the
@@ -54,8 +56,10 @@ log = logging.getLogger("cableplan")
 #: early once one path is as short as any can be (measured on generated problems: half of
 #: them, each try 1-3 s of statics checks)
 TRIES = 3
-#: the searches' budgets are work, not time: states checked, at CHECK_S seconds each (about
-#: one statics solve and its limits on the 2-core benchmark machine), so a problem gets the
+#: the searches' budgets are work, not time: states checked, at CHECK_S seconds each (one
+#: statics solve and its limits on the 2-core benchmark machine when each state was checked
+#: alone; along a motion, with the limits checked on stacks of states, a state now takes
+#: 0.2-0.5 ms: the budgets, in states, are unchanged), so a problem gets the
 #: same path on a loaded machine as on an idle one (with time limits alone, OMPL's
 #: simplifier, used before :func:`shortcut`, stopped at 1 s after 1,000-1,300 checks here,
 #: earlier under load, and the path, hence the plan, depended on the load).  Time limits of
@@ -175,13 +179,14 @@ class _Search:
             return bool(checker.valid(space_def.robots([s[i] for i in range(dim)])))
 
         ssu.setStateValidityChecker(valid)
+        si = ssu.getSpaceInformation()
+        si.setMotionValidator(_motion_validator(ob, si, checker, space_def, space))
         start, goal = space.allocState(), space.allocState()
         q0, q1 = space_def.ends()
         for i in range(dim):
             start[i] = float(q0[i])
             goal[i] = float(q1[i])
         ssu.setStartAndGoalStates(start, goal)
-        si = ssu.getSpaceInformation()
         si.setStateValidityCheckingResolution(RESOLUTION / max(space.getMaximumExtent(), 1e-9))
         if planner == "RRTConnect":
             ssu.setPlanner(og.RRTConnect(si))
@@ -236,6 +241,25 @@ class _Search:
         path = tighten(self.checker, P) if self.taut else shortcut(self.checker, P)
         return float(np.abs(np.diff(path, axis=0)).max(axis=(1, 2)).sum()), path
 
+
+
+def _motion_validator(ob, si, checker, space_def, space):
+    """OMPL's motion validator over :meth:`RestChecker.motion_valid`: the states OMPL's
+    discrete validator would check (``validSegmentCount`` steps, the end first), their
+    statics solved by continuation from the motion's start and their limits checked in
+    stacks.  The search coordinates map affinely to the robots' positions within the
+    bounds, so the states are the robots' positions interpolated."""
+    dim = space_def.dim
+
+    class _Motion(ob.MotionValidator):
+        def checkMotion(self, s1, s2, *last_valid):
+            if last_valid:  # the overload reporting the last valid state: not used by
+                raise NotImplementedError  # RRT-Connect, shortcut nor OMPL's simplifier
+            A = space_def.robots([s1[i] for i in range(dim)])
+            B = space_def.robots([s2[i] for i in range(dim)])
+            return bool(checker.motion_valid(A, B, space.validSegmentCount(s1, s2)))
+
+    return _Motion(si)
 
 
 def _bound(R0, R1) -> float:
@@ -389,7 +413,7 @@ def _search_parallel(ctx, problem, R0, R1, time_limit, seed, scale, kind, taut=F
 
 def _motion_valid(checker, A, B, step=RESOLUTION) -> bool:
     n = max(1, int(np.ceil(np.abs(B - A).max() / step)))
-    return all(checker.valid(A + (B - A) * (k / n)) for k in range(1, n + 1))
+    return checker.motion_valid(A, B, n)
 
 
 def shortcut(checker, path: np.ndarray) -> np.ndarray:

@@ -52,6 +52,8 @@ def tightened(problem, scale: float = 1.0):
 _STATIC = ("thrust", "tilt", "tension", "collision", "separation", "floor")
 #: solved rest shapes remembered for warm starts (the oldest half dropped when full)
 MEMORY = 4096
+#: states of a motion whose limits are checked together (:meth:`RestChecker.motion_valid`)
+CHUNK = 6
 
 
 def _blend_weights(system) -> np.ndarray:
@@ -165,6 +167,62 @@ class RestChecker:
                 best = (v, where)
         return best
 
+    def motion_valid(self, A, B, n: int) -> bool:
+        """The straight motion from A to B ((nR, 3) each) is valid at its states
+        A + (B - A) k / n, k = 1..n (A itself is taken as checked, as OMPL does).
+
+        The end B is decided first (:meth:`valid`, as OMPL's discrete motion validator does:
+        a motion into an obstacle usually ends in it).  The states between are then solved
+        in order from A, each statics solve warm-started from the previous state's shape
+        (continuation), and their limits checked CHUNK states at a time on the stacked
+        shapes, stopping at the first chunk that breaks one: the families' checks cost
+        about the same for a stack of shapes as for one (measured: 0.25 ms for 10 against
+        0.21 ms for 1 on a one-robot free-end problem), where they were two thirds of a
+        state's check.  Every state solved counts in ``calls``; a chunk's states are
+        remembered as decided when the chunk is valid."""
+        A, B = np.asarray(A, float), np.asarray(B, float)
+        if not self.valid(B):
+            return False
+        if n <= 1:
+            return True
+        R_prev, P_prev = A, self._nearest(A)
+        if P_prev is None:
+            P_prev = self.shape(A)
+            if P_prev is None:
+                return False
+        batch, keys = [], []
+        for k in range(1, n):
+            R = A + (B - A) * (k / n)
+            key = R.tobytes()
+            known = self._decided.get(key)
+            if known is False:
+                self.repeats += 1
+                return False
+            if known is None:
+                self.calls += 1
+            else:
+                self.repeats += 1
+            P = self.shape(R, guess=P_prev + self._W @ (R - R_prev))
+            if P is None:
+                self._decide(key, False)
+                return False
+            if known is None:
+                batch.append(P)
+                keys.append(key)
+            R_prev, P_prev = R, P
+            if len(batch) >= CHUNK or (k == n - 1 and batch):
+                if self.worst(np.stack(batch))[0] > 0.0:
+                    return False
+                for kk in keys:
+                    self._decide(kk, True)
+                batch, keys = [], []
+        return True
+
+    def _decide(self, key, ok: bool):
+        if len(self._decided) >= 16 * MEMORY:
+            self._decided.clear()
+        self._decided[key] = ok
+
     def valid(self, R) -> bool:
         """The robots at R (nR, 3) leave a stable rest shape meeting every tightened limit.
 
@@ -181,7 +239,5 @@ class RestChecker:
         self.calls += 1
         P = self.shape(R)
         ok = P is not None and self.worst(P)[0] <= 0.0
-        if len(self._decided) >= 16 * MEMORY:
-            self._decided.clear()
-        self._decided[key] = ok
+        self._decide(key, ok)
         return ok
