@@ -2,6 +2,7 @@
 (value and Jacobian) everywhere else, and conservative against the exact signed distance."""
 import casadi as ca
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -82,3 +83,68 @@ def test_far_from_a_box_the_jacobian_stays_finite():
     v, J = (np.asarray(a, float).ravel() for a in f([0.5 + CLEAR + 2.4, 0.0, 0.6]))
     assert abs(v[0] - (2.4 - np.log(6) / BETA)) < 1e-6
     assert np.allclose(J, [1.0, 0.0, 0.0])
+
+
+def _reference_distance(kind, q, x):
+    """Signed distance by geometry: outside, the distance to the nearest point of the solid
+    (the point clipped into it); inside, minus the distance to the nearest face."""
+    x = np.asarray(x, float)
+    if kind == "box":
+        lo, hi = np.array(q[:3]), np.array(q[3:])
+        inner = np.clip(x, lo, hi)
+        if np.any(inner != x):
+            return float(np.linalg.norm(x - inner))
+        return -float(min((x - lo).min(), (hi - x).min()))
+    c, r, z0, z1 = np.array(q[:2]), q[2], q[3], q[4]
+    rad = np.linalg.norm(x[:2] - c)
+    near_xy = x[:2] if rad <= r else c + (x[:2] - c) * (r / rad)
+    inner = np.array([*near_xy, np.clip(x[2], z0, z1)])
+    if np.any(np.abs(inner - x) > 0):
+        return float(np.linalg.norm(x - inner))
+    return -float(min(r - rad, x[2] - z0, z1 - x[2]))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.sampled_from(["box", "cylinder", "sphere"]),
+       st.lists(st.tuples(coord, coord, coord), min_size=1, max_size=7))
+def test_signed_distance_matches_the_geometry(kind, pts):
+    """Vectorized over any leading shape, the same as the geometric construction point by
+    point (the dense check and the front end read it)."""
+    X = np.array(pts, float)
+    if kind == "sphere":
+        ob, ref = (Obstacle(type="sphere", center=(0.1, -0.2, 0.9), radius=0.3),
+                   lambda x: float(np.linalg.norm(x - [0.1, -0.2, 0.9]) - 0.3))
+    else:
+        q = BOX if kind == "box" else CYL
+        ob, ref = _obstacle(kind, q), (lambda x, q=q: _reference_distance(kind, q, x))
+    d = signed_distance(ob, X[None])
+    assert d.shape == (1, len(pts))
+    np.testing.assert_allclose(d[0], [ref(x) for x in X], atol=1e-12)
+
+
+def test_worst_penetration_reads_points_and_segments_with_their_clearances():
+    """The collision family's dense check: the largest penetration over every point (the
+    robots' clearance at the robots) and every segment sample (the cable's), found by
+    scanning them one by one."""
+    from cableplan.planner.constraints.base import SEGMENT_FRACTIONS
+    from cableplan.planner.constraints.obstacles import ObstacleConstraint
+    from cableplan.problem import parse_problem
+    from test_frontend import C1_BLOCKED
+    prob = parse_problem(C1_BLOCKED)
+    c = ObstacleConstraint(prob)
+    rng = np.random.default_rng(3)
+    ob = prob.obstacles[0]
+    for _ in range(20):
+        P = np.asarray(ob.center) + rng.uniform(-0.3, 0.3, (4, prob.system.n, 3))
+        v, _ = c.worst({"p": P})
+        ref = 0.0
+        for S in P:
+            for i in range(prob.system.n):
+                cl = prob.clearance_robot if i + 1 in prob.system.robot_points else \
+                    prob.clearance_cable
+                ref = max(ref, cl - float(signed_distance(ob, S[i])))
+            for f in SEGMENT_FRACTIONS:
+                for i in range(prob.system.n - 1):
+                    x = (1 - f) * S[i] + f * S[i + 1]
+                    ref = max(ref, prob.clearance_cable - float(signed_distance(ob, x)))
+        assert v == pytest.approx(ref, abs=1e-12)

@@ -17,19 +17,24 @@ __all__ = ["ObstacleConstraint", "signed_distance"]
 BETA = 300.0  # 1/m, sharpness of the soft maximum (conservative by at most log(6)/BETA = 6 mm)
 
 
+def _norm(V):
+    """Euclidean norm over the last axis (np.linalg.norm's result, without its overhead)."""
+    return np.sqrt(np.einsum("...i,...i->...", V, V))
+
+
 def signed_distance(ob, X: np.ndarray) -> np.ndarray:
     """Exact signed distance (m, negative inside) of points X (..., 3) to an obstacle."""
     if ob.type == "sphere":
-        return np.linalg.norm(X - np.asarray(ob.center), axis=-1) - ob.radius
+        return _norm(X - np.asarray(ob.center)) - ob.radius
     if ob.type == "cylinder":
-        dxy = np.linalg.norm(X[..., :2] - np.asarray(ob.center), axis=-1) - ob.radius
+        dxy = _norm(X[..., :2] - np.asarray(ob.center)) - ob.radius
         dz = np.maximum(ob.z[0] - X[..., 2], X[..., 2] - ob.z[1])
         out = np.hypot(np.maximum(dxy, 0), np.maximum(dz, 0))
         return np.where((dxy <= 0) & (dz <= 0), np.maximum(dxy, dz), out)
     lo, hi = np.asarray(ob.lo), np.asarray(ob.hi)
     q = np.maximum(lo - X, X - hi)
-    outside = np.linalg.norm(np.maximum(q, 0), axis=-1)
-    return np.where(np.all(q <= 0, axis=-1), q.max(axis=-1), outside)
+    inside = q.max(axis=-1)
+    return np.where(inside <= 0, inside, _norm(np.maximum(q, 0)))
 
 
 #: numbers of each obstacle type in ObstacleConstraint.params (the code is generated once per
@@ -145,12 +150,15 @@ class ObstacleConstraint(Constraint):
 
     def worst(self, S):
         best = (0.0, self.family)
-        cl = np.array([c for _, c in self._clearances()])
-        seg = segment_samples(S["p"])
+        P = S["p"]
+        pts = np.concatenate([P, segment_samples(P)], axis=-2)  # the points, then along
+        cl = getattr(self, "_cl_all", None)  # the segments (each with its clearance)
+        if cl is None or cl.size != pts.shape[-2]:
+            cl = np.array([c for _, c in self._clearances()]
+                          + [self.problem.clearance_cable] * (pts.shape[-2] - P.shape[-2]))
+            self._cl_all = cl
         for k, ob in enumerate(self.problem.obstacles):
-            pen = cl[None] - signed_distance(ob, S["p"])
-            pen_seg = self.problem.clearance_cable - signed_distance(ob, seg)
-            v = max(0.0, float(pen.max()), float(pen_seg.max()))
+            v = max(0.0, float((cl - signed_distance(ob, pts)).max()))
             if v > best[0]:
                 best = (v, f"obstacles[{k}] ({ob.type}; penetration {v:.3g} m incl. clearance)")
         return best
