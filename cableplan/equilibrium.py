@@ -90,7 +90,6 @@ class Statics:
         idx[self.free] = np.arange(self.free.size)
         self._ia = np.where(self.sa >= 0, idx[np.maximum(self.sa, 0)], -1)
         self._ib = idx[self.sb]
-        self._anchor_row = (self.anchor if self.anchor is not None else np.zeros(3))[None]
         # incidence of the segments on the free points: grad = inc^T dE/dd
         self._inc = np.zeros((self.sa.size, self.free.size))
         for s, (ia_, ib_) in enumerate(zip(self._ia, self._ib)):

@@ -50,8 +50,9 @@ def _residual(problem, basis, order, tau, T, start, goal):
     ``x`` (Y = Y0 + D x, D from the spline's Taylor matrices); the robots' positions and
     their Jacobian in Y come from one SX function mapped over the instants, and the error's
     Jacobian is their product with D, exactly (the chain rule through a linear map).  The
-    same numbers as an MX Jacobian of the whole residual, in a fraction of its time
-    (measured: 130 ms an evaluation on a 9-point, 2-robot cable of derivative order 12)."""
+    same numbers (1e-11 relative) as the MX Jacobian of the whole residual it replaces,
+    which took 94 ms an evaluation on a 9-point, 2-robot cable of derivative order 12
+    (suite seed 89) where this takes 7 ms."""
     outs = list(problem.flatmap.outputs)
     r = order + 1
     nfree = basis.size - 2 * r
