@@ -74,6 +74,7 @@ def run_one(problem_path: str, out_path: str) -> int:
                        method=info.get("method"), samples=info.get("samples"),
                        check={k: float(chk[k]) for k in CHECK_KEYS if k in chk},
                        binding=chk.get("binding"), attempts=info.get("attempts"),
+                       refinements=info.get("refinements"),
                        objective=info.get("objective"), snap=info.get("snap"),
                        compiled_derivatives=info.get("compiled_derivatives"))
     except Exception as exc:  # recorded, never raised: the benchmark goes on

@@ -116,7 +116,10 @@ def _row(name, res, meta):
                 optimal=_ok(res) and str(res.get("status", "")) == "solved",
                 wall_s=wall, solve_time_s=res.get("solve_time_s"),
                 iterations=res.get("iterations"), reason=_reason(res),
-                check=res.get("check"), instant_source=res.get("instant_source"))
+                check=res.get("check"), instant_source=res.get("instant_source"),
+                attempts=[{k: a.get(k) for k in ("strategy", "status", "iterations", "time_s")}
+                          for a in (res.get("attempts") or [])],
+                refinements=res.get("refinements"))
 
 
 def _fill_instant_cache(jobs) -> list:

@@ -35,6 +35,14 @@ STALL_WINDOW = 150  # ... when its best infeasibility over this many did not hal
 #: 3, then spent 100 iterations there)
 DIVERGED = 1.0
 DIVERGED_FACTOR = 100.0
+#: a feasible-SQP solve whose objective has not moved at all (relative FROZEN_REL) over
+#: FROZEN_WINDOW iterations is jammed: no step accepted (measured: generated s55, the
+#: objective unchanged to the last digit from iteration 30 to the cap of 150, 27 s, where the
+#: exact Hessian from that point went on from 0.87 to 0.17).  On 12 generated problems that
+#: converge, the longest such run was 6 iterations followed by progress, and 12 at the end,
+#: before the solver's own convergence test stopped it
+FROZEN_WINDOW = 25
+FROZEN_REL = 1e-12
 
 
 class Progress(ca.Callback):
@@ -66,6 +74,7 @@ class Progress(ca.Callback):
         self.linear = linear
         self.stop_when_diverged, self.diverged = diverge, False
         self.stop_when_stalled, self.stalled = stall, False
+        self.stop_when_frozen, self.frozen = False, False
         self.slow_s, self.slow, self.t_start = slow_s, 0.0, time.perf_counter()
         self.last_x, self.history = None, []
 
@@ -80,6 +89,15 @@ class Progress(ca.Callback):
         recent = min(v for _, v in h[-STALL_WINDOW:])
         before = min(v for _, v in h[:-STALL_WINDOW])
         return recent > 0.5 * before
+
+    def _frozen(self) -> bool:
+        """Feasible, and the objective exactly where it was FROZEN_WINDOW iterations ago."""
+        h = self.history
+        if len(h) <= FROZEN_WINDOW:
+            return False
+        f1, f0 = h[-1][0], h[-1 - FROZEN_WINDOW][0]
+        feasible = all(v <= FEASIBLE_TOL for _, v in h[-FROZEN_WINDOW - 1:])
+        return feasible and abs(f0 - f1) <= FROZEN_REL * max(abs(f1), 1e-3)
 
     def _diverged(self) -> bool:
         """The last iterate violates the constraints by more than DIVERGED and more than
@@ -144,6 +162,9 @@ class Progress(ca.Callback):
             return [1]
         if self.stop_when_diverged and self._diverged():
             self.diverged = True
+            return [1]
+        if self.stop_when_frozen and self._frozen():
+            self.frozen = True
             return [1]
         if self.stop_when_stalled and self._stalled():
             self.stalled = True

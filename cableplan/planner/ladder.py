@@ -40,6 +40,11 @@ FIRST_CAP = 100  # iterations of an objective-Hessian attempt (those that conver
 #: ladder goes on with IPOPT's limited-memory Hessian (n = 12 with four robots: 16 s each)
 SLOW_ITERATION_S = 2.0
 HOMOTOPY = (0.25, 0.5, 0.75, 1.0)  # obstacle sizes of the homotopy
+#: the feasible SQP's share of the time left (the other attempts get half): its iterates all
+#: meet the rows, so stopping it early only loses, and in the suite runs no attempt after a
+#: failed feasible SQP solved (generated s92, n 12 with four robots: it converges after
+#: 27-29 s of its 30 s half, and in one run of two stopped at its 37th iteration of 39)
+FSQP_SHARE = 0.75
 
 
 class _Ladder:
@@ -66,10 +71,11 @@ class _Ladder:
     def remaining(self) -> float:
         return self.deadline - time.perf_counter()
 
-    def share(self, last: bool = False) -> float:
-        """Deadline of the next attempt: half of what is left (all of it for the last)."""
+    def share(self, last: bool = False, fraction: float = 0.5) -> float:
+        """Deadline of the next attempt: ``fraction`` (half) of what is left (all of it for
+        the last)."""
         now = time.perf_counter()
-        return self.deadline if last else now + max(0.5 * (self.deadline - now), 0.0)
+        return self.deadline if last else now + max(fraction * (self.deadline - now), 0.0)
 
     def _score(self, plan) -> float:
         chk = plan.info.get("check") or dense_check(plan)
@@ -120,7 +126,8 @@ class _Ladder:
             return None
         if method == "fsqp":
             plan = planner.run(x0, self.start, self.goal, self.hover, self.T, "objective",
-                               max_iter=max_iter, deadline=self.share(last), method="fsqp")
+                               max_iter=max_iter, deadline=self.share(last, FSQP_SHARE),
+                               method="fsqp")
             plan = planner.finish(plan, self.start, self.goal, self.hover, self.refine,
                                   self.deadline)
             return self._record(strategy, plan)

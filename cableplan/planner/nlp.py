@@ -26,7 +26,7 @@ from ..bspline import BSplineBasis
 from ..errors import EquilibriumError, InfeasibleError, ProblemError
 from ..flatness import ParametricSystem
 from ..plan import Plan
-from .callbacks import Progress
+from .callbacks import FROZEN_WINDOW, Progress
 from .constraints import FAMILIES
 from .derivatives import ConstraintDerivatives
 from .initial_guess import ruckig_guess, straight_guess, toppra_guess
@@ -79,6 +79,9 @@ FSQP_MAX_ITER = 150
 #: motion along a row's gradient) it asks the violated and nearly active rows to come
 PROJECT_STEPS = 10
 PROJECT_PUSH_M = 1e-5
+#: (only the violated rows?, push in m) in the order tried (see project_feasible)
+PROJECT_PUSHES = ((False, PROJECT_PUSH_M), (True, PROJECT_PUSH_M / 10),
+                  (True, PROJECT_PUSH_M / 100))
 
 
 def resolve_segments(problem) -> tuple[int, int]:
@@ -325,6 +328,9 @@ class Planner:
         self.Ytau_fun = ca.Function("Ytau", [X, pp], [Ytau])
         self.C_fun = ca.Function("C", [X, P], [ca.horzcat(*[C[q] for q in self.outputs])])
         self.instant_rows = (np.array(lb), np.array(ub))
+        # the rows' bounds at the problem's own limits (each family's margin set to 0): how
+        # far inside them the NLP keeps its rows at the instants (see refine.tightened_resolve)
+        self.limit_rows = tuple(np.array(v) for v in _limit_bounds(self.families))
         # the rows row screening may leave out (see SCREEN_FAMILIES), in g's order
         self.screenable = np.concatenate([
             np.tile([f in SCREEN_FAMILIES for f in self.row_family], N),
@@ -507,12 +513,23 @@ class Planner:
             wide = uba - lba > 4 * PROJECT_PUSH_M
             lo = wide & (norm > 1e-12) & (-lba < PROJECT_PUSH_M)
             hi = wide & (norm > 1e-12) & (uba < PROJECT_PUSH_M)
-            lba[lo] += PROJECT_PUSH_M
-            uba[hi] -= PROJECT_PUSH_M
-            sol = self._proj(h=ca.DM.eye(self.nx), g=np.zeros(self.nx),
-                             a=ca.mtimes(ca.diag(ca.DM(w)), J), lba=lba, uba=uba,
-                             lbx=self.lbx - x, ubx=self.ubx - x)
-            if not self._proj.stats().get("success", False):
+            A = ca.mtimes(ca.diag(ca.DM(w)), J)
+            sol = None
+            # the push may be more than the rows allow together (measured: generated s27, an
+            # anchored chain whose segment-5 tension rows, with its robots' tilt and
+            # separation rows nearly active, can come 1e-6 m inside but not 1e-5 m; DAQP:
+            # infeasible), then only the violated rows are pushed, less far (the linearized
+            # step alone may leave a violation under DAQP's primal tolerance, 1e-6 in these
+            # units: 1e-4 N of that tension is 8e-8 m of motion)
+            for only_violated, push in PROJECT_PUSHES:
+                lp, up = lba.copy(), uba.copy()
+                lp[lo & ((lba > 0) | (not only_violated))] += push
+                up[hi & ((uba < 0) | (not only_violated))] -= push
+                sol = self._proj(h=ca.DM.eye(self.nx), g=np.zeros(self.nx), a=A, lba=lp,
+                                 uba=up, lbx=self.lbx - x, ubx=self.ubx - x)
+                if self._proj.stats().get("success", False):
+                    break
+            else:
                 return None
             dx = np.asarray(sol["x"]).ravel()
             if not np.all(np.isfinite(dx)):
@@ -874,18 +891,22 @@ class Planner:
         # s37 at iteration 5 of 24, objective 4 % above the optimum)
         cb.reset(deadline, linear=True)
         stationary, cb.stop_when_stationary = cb.stop_when_stationary, False
+        cb.stop_when_frozen = True  # but a jammed one (callbacks.FROZEN_WINDOW) is stopped
         try:
             with quiet_stdout():
                 sol = solver(x0=x0, p=p_all, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg,
                              ubg=self.ubg)
         finally:
             cb.stop_when_stationary = stationary
+            cb.stop_when_frozen = False
             cb.deadline = None
         stats = solver.stats()
         status = str(stats.get("return_status", "unknown"))
         ok = bool(stats.get("success", False)) and status == "Solve_Succeeded"
         if cb.stopped:
             status = "time limit"
+        elif cb.frozen:
+            status = f"jammed (the objective unchanged over {FROZEN_WINDOW} iterations)"
         return {"x": np.asarray(sol["x"]).ravel(), "ok": ok, "status": status,
                 "iterations": int(stats.get("iter_count", 0)), "f": float(sol["f"]),
                 "lam": (np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())}
@@ -899,6 +920,27 @@ class Planner:
                     samples=self.N, compiled_derivatives=self.derivs.compiled,
                     degree=self.degree, segments=self.segments)
         return Plan(self.problem, self.basis, coeffs, T, info=info)
+
+
+def _limit_bounds(families) -> tuple[list, list]:
+    """The instant rows' (lower, upper) bounds with every family's margin set to 0."""
+    lb, ub = [], []
+    for c in families:
+        had = "margin" in vars(c)
+        old = getattr(c, "margin", None)
+        if old is not None:
+            c.margin = 0 * old
+        try:
+            lo, hi = c.bounds()
+        finally:
+            if old is not None:
+                if had:
+                    c.margin = old
+                else:
+                    del c.margin
+        lb += list(lo)
+        ub += list(hi)
+    return lb, ub
 
 
 @contextlib.contextmanager

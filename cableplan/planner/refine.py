@@ -16,7 +16,18 @@ import numpy as np
 from ..plan import Plan, dense_check
 from .nlp import FSQP_MAX_ITER
 
-__all__ = ["finish", "exceeded_instants", "map_multipliers"]
+__all__ = ["finish", "exceeded_instants", "map_multipliers", "row_excess",
+           "tightened_resolve"]
+
+#: a row exceeded by e between instants is re-solved with its bound e times this inward
+TIGHTEN_FACTOR = 2.0
+TIGHTEN_ROUNDS = 3
+#: ... only when every row's excess is at most this many times its own margin (the NLP's
+#: distance inside the problem's limit): a dip of the size the margin is there for; a peak
+#: far past it (generated s8: a robot's tilt 7 deg over between instants, 60 margins) wants
+#: an instant of its own
+TIGHTEN_MAX_MARGINS = 4.0
+TR_CONVERGED = "Solve_Succeeded (feasible, the step below the feasibility tolerance)"
 
 
 def finish(planner, plan: Plan, start, goal, hover, refine: int, deadline=None) -> Plan:
@@ -28,6 +39,12 @@ def finish(planner, plan: Plan, start, goal, hover, refine: int, deadline=None) 
     fam = ("thrust", "tilt", "tension", "collision", "separation", "floor", "body_rate")
     violated = any(chk[k] > 0 for k in fam) or not chk["finite"]
     ok = plan.info.get("ipopt_success", False)
+    in_time = deadline is None or time.perf_counter() < deadline
+    if (ok and violated and refine > 0 and in_time and chk["finite"]
+            and not plan.info.get("tightened")):
+        tight = tightened_resolve(planner, plan, start, goal, hover, deadline)
+        if tight is not None:
+            return tight
     if ok and violated and refine > 0 and (deadline is None
                                            or time.perf_counter() < deadline):
         exceeded = exceeded_instants(planner, plan)
@@ -90,8 +107,10 @@ def finish(planner, plan: Plan, start, goal, hover, refine: int, deadline=None) 
     return plan
 
 
-def exceeded_instants(planner, plan, n: int | None = None) -> np.ndarray:
-    """Normalized instants of a dense grid where some NLP row exceeds its bounds."""
+def dense_rows(planner, plan, n: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The instant rows of the NLP on a dense grid of ``n`` instants (the dense check's by
+    default; the end points left out, where the rest conditions hold): (tau, G), G of shape
+    (m, len(tau))."""
     n = n or plan.info["check"]["grid_points"]
     tau = np.linspace(0.0, 1.0, n)[1:-1]
     Ms = planner.basis.taylor_matrices(tau, planner.K)
@@ -100,6 +119,123 @@ def exceeded_instants(planner, plan, n: int | None = None) -> np.ndarray:
     G = np.asarray(planner.derivs.row_function.map(tau.size)(
         Y, np.full((1, tau.size), 1.0 / plan.duration), np.repeat(yaw[:, None], tau.size, 1),
         np.repeat(planner.theta[:, None], tau.size, 1)))
+    return tau, G
+
+
+def row_excess(planner, plan, n: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """How far each instant row goes past its lower and upper bound on the dense grid
+    (the largest excess over the grid, in the row's units; 0 where it stays inside)."""
+    _, G = dense_rows(planner, plan, n)
+    lb, ub = planner.instant_rows
+    lo = np.max(np.maximum(lb[:, None] - G, 0.0), axis=1)
+    hi = np.max(np.maximum(G - ub[:, None], 0.0), axis=1)
+    return np.where(np.isfinite(lo), lo, 0.0), np.where(np.isfinite(hi), hi, 0.0)
+
+
+def tightened_resolve(planner, plan, start, goal, hover, deadline=None) -> Plan | None:
+    """A converged plan that breaks a limit between its instants, re-solved on the same
+    instants with the offending rows tightened: each row whose value on the dense grid
+    goes past its bound by e gets its bound moved inward by TIGHTEN_FACTOR * e at every
+    instant, warm-started from the plan (the feasible SQP from the plan projected onto the
+    tightened rows, or IPOPT from the plan's multipliers); up to TIGHTEN_ROUNDS times, each
+    round adding the excess of the last round's plan.  Only for excesses of at most
+    TIGHTEN_MAX_MARGINS times the row's own margin, and a tightening of at most a quarter of
+    the row's range.  Returns the first re-solved plan that converges and passes the dense
+    check, else None (and the caller refines the grid instead).
+
+    Why: a smooth dip between instants (the tension of an anchored chain's segment 2 %
+    under tension_min between instants 0.75 s apart: generated s21, s27, s79) is a matter of
+    the bound, not of the grid: on s79 the same NLP with the bound 1e-4 N higher converged
+    in 4 iterations, where a finer grid's solve is a new NLP (on s21 and s27 it stalled for
+    150 iterations).
+
+    A try that fails still counts: its iterations and time are added to ``plan``'s, and its
+    rounds are listed in ``plan.info['tightening']``."""
+    t0 = time.perf_counter()
+    rounds = []
+    fp = _tighten_rounds(planner, plan, start, goal, hover, deadline, rounds)
+    spent = time.perf_counter() - t0
+    its = sum(r["iterations"] for r in rounds)
+    if fp is None:
+        if rounds:
+            plan.info["iterations"] += its
+            plan.info["solve_time_s"] += spent
+            plan.info["tightening"] = rounds
+        return None
+    fp.info["solve_time_s"] = plan.info["solve_time_s"] + spent
+    fp.info["iterations"] = plan.info["iterations"] + its
+    fp.info.setdefault("refinements", []).insert(0, {
+        "samples": planner.N, "iterations": plan.info["iterations"],
+        "status": plan.info["status"], "binding": plan.info["check"]["binding"],
+        "tightened": rounds})
+    return fp
+
+
+def _tighten_rounds(planner, plan, start, goal, hover, deadline, rounds) -> Plan | None:
+    """The rounds of :func:`tightened_resolve`, each solve recorded in ``rounds``; the plan
+    that passed, or None."""
+    lb, ub = planner.instant_rows
+    lb0, ub0 = planner.limit_rows
+    # each row's margin (in its units): how far inside the problem's limit the NLP keeps it
+    with np.errstate(invalid="ignore"):
+        mlo = np.where(np.isfinite(lb) & np.isfinite(lb0), lb - lb0, 0.0)
+        mhi = np.where(np.isfinite(ub) & np.isfinite(ub0), ub0 - ub, 0.0)
+    m, N = planner.m, planner.N
+    dlb, dub = np.zeros_like(lb), np.zeros_like(ub)
+    width = ub - lb
+    last = plan
+    for _ in range(TIGHTEN_ROUNDS):
+        if deadline is not None and time.perf_counter() >= deadline:
+            return None
+        lo, hi = row_excess(planner, last)
+        if not (lo.any() or hi.any()) or np.any(lo > TIGHTEN_MAX_MARGINS * mlo) \
+                or np.any(hi > TIGHTEN_MAX_MARGINS * mhi):
+            return None  # a peak far past the margin: the finer grid's case
+        dlb = dlb + np.where(np.isfinite(lb), TIGHTEN_FACTOR * lo, 0.0)
+        dub = dub + np.where(np.isfinite(ub), TIGHTEN_FACTOR * hi, 0.0)
+        if np.any(np.isfinite(width) & (dlb + dub > width / 4)):
+            return None
+        saved = planner.lbg.copy(), planner.ubg.copy()
+        # in place: the solvers' progress callbacks hold these arrays
+        planner.lbg[:m * N] += np.tile(dlb, N)
+        planner.ubg[:m * N] -= np.tile(dub, N)
+        try:
+            p = planner.parameters(start, goal, hover, plan.duration)
+            if plan.info.get("method") == "feasible SQP":
+                x0 = planner.project_feasible(last.x, p)
+                if x0 is None:
+                    return None
+                fp = planner.run(x0, start, goal, hover, plan.duration, "objective",
+                                 deadline=deadline, method="fsqp",
+                                 max_iter=min(FSQP_MAX_ITER, planner.problem.solver["max_iter"]))
+                if (fp.info["status"] == "Trust_Region_Radius_Becomes_Too_Small"
+                        and planner.feasible(fp.x, p)):
+                    # its QP step shrank below the feasibility tolerance (1e-7 m of control
+                    # points) at a feasible point: it cannot move further (measured on s27:
+                    # steps of 1.7e-5 and 1.3e-7 m, then this)
+                    fp.info.update(ipopt_success=True, status=TR_CONVERGED)
+            else:
+                fp = planner.run(last.x, start, goal, hover, plan.duration,
+                                 plan.info["hessian"], lam=last.lam, deadline=deadline,
+                                 stall=True)
+        finally:
+            planner.lbg[:], planner.ubg[:] = saved
+        rounds.append({"iterations": fp.info["iterations"], "status": fp.info["status"],
+                       "tightened_rows": int(np.count_nonzero(dlb) + np.count_nonzero(dub))})
+        if not fp.info["ipopt_success"]:
+            return None
+        fp.info["tightened"] = True
+        fp = finish(planner, fp, start, goal, hover, 0, deadline)
+        rounds[-1]["status"] = fp.info["status"]
+        if fp.info.get("success"):
+            return fp
+        last = fp
+    return None
+
+
+def exceeded_instants(planner, plan, n: int | None = None) -> np.ndarray:
+    """Normalized instants of a dense grid where some NLP row exceeds its bounds."""
+    tau, G = dense_rows(planner, plan, n)
     lb, ub = planner.instant_rows
     bad = np.any((G < lb[:, None]) | (G > ub[:, None]) | ~np.isfinite(G), axis=0)
     idx = np.flatnonzero(bad)
