@@ -43,7 +43,7 @@ HOMOTOPY = (0.25, 0.5, 0.75, 1.0)  # obstacle sizes of the homotopy
 #: the feasible SQP's share of the time left (the other attempts get half): its iterates all
 #: meet the rows, so stopping it early only loses, and in the suite runs no attempt after a
 #: failed feasible SQP solved (generated s92, n 12 with four robots: it converges after
-#: 27-29 s of its 30 s half, and in one run of two stopped at its 37th iteration of 39)
+#: 27-31 s of its 30 s half, and in two suite runs stopped at its 37th iteration of 39)
 FSQP_SHARE = 0.75
 
 
