@@ -41,7 +41,7 @@ def finish(planner, plan: Plan, start, goal, hover, refine: int, deadline=None) 
     ok = plan.info.get("ipopt_success", False)
     in_time = deadline is None or time.perf_counter() < deadline
     if (ok and violated and refine > 0 and in_time and chk["finite"]
-            and not plan.info.get("tightened")):
+            and not plan.info.get("tightened") and getattr(plan, "x", None) is not None):
         tight = tightened_resolve(planner, plan, start, goal, hover, deadline)
         if tight is not None:
             return tight
