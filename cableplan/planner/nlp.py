@@ -12,6 +12,7 @@ are NLP parameters) and warm-starts from the previous solution.
 from __future__ import annotations
 
 import contextlib
+import copy
 import io
 import logging
 import os
@@ -923,21 +924,14 @@ class Planner:
 
 
 def _limit_bounds(families) -> tuple[list, list]:
-    """The instant rows' (lower, upper) bounds with every family's margin set to 0."""
+    """The instant rows' (lower, upper) bounds with every family's margin set to 0 (on a
+    copy of each family: the planner's own keep theirs)."""
     lb, ub = [], []
     for c in families:
-        had = "margin" in vars(c)
-        old = getattr(c, "margin", None)
-        if old is not None:
-            c.margin = 0 * old
-        try:
-            lo, hi = c.bounds()
-        finally:
-            if old is not None:
-                if had:
-                    c.margin = old
-                else:
-                    del c.margin
+        z = copy.copy(c)
+        if hasattr(z, "margin"):
+            z.margin = 0 * z.margin
+        lo, hi = z.bounds()
         lb += list(lo)
         ub += list(hi)
     return lb, ub
