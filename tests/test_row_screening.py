@@ -66,7 +66,8 @@ def test_rows_left_out_come_back_when_the_plan_nears_them(monkeypatch):
 
 
 def test_the_ladder_screens_when_asked():
-    # screening is for IPOPT's attempts: the feasible SQP, first by default, is turned off
+    # solver.screen_rows is for IPOPT's attempts: the feasible SQP, first by default (and
+    # always screened, guarded: tests/test_fsqp_screening.py), is turned off
     pl = _planner(screen_rows=True, feasible_sqp=False)
     plan = pl.solve()
     assert plan.info["verdict"] == "solved"
@@ -74,7 +75,9 @@ def test_the_ladder_screens_when_asked():
     from cableplan.export.writer import summary_dict
     first = summary_dict(plan)["attempts"][0]
     assert first["screening"][0]["rows"] == plan.info["screening"][0]["rows"]
-    assert "screening" not in _planner().solve().info
+    assert "screening" not in _planner(feasible_sqp=False).solve().info
+    fsqp = _planner().solve()  # the feasible SQP's guarded screening, whatever screen_rows
+    assert fsqp.info["method"] == "feasible SQP" and fsqp.info["screening"][0]["rows"] < pl.ng
 
 
 def test_screen_rows_must_be_a_boolean():

@@ -75,6 +75,7 @@ class Progress(ca.Callback):
         self.stop_when_diverged, self.diverged = diverge, False
         self.stop_when_stalled, self.stalled = stall, False
         self.stop_when_frozen, self.frozen = False, False
+        self.guard, self.guarded = None, False
         self.slow_s, self.slow, self.t_start = slow_s, 0.0, time.perf_counter()
         self.last_x, self.history = None, []
 
@@ -162,6 +163,9 @@ class Progress(ca.Callback):
             return [1]
         if self.stop_when_diverged and self._diverged():
             self.diverged = True
+            return [1]
+        if self.guard is not None and self.guard(self.last_x, f):
+            self.guarded = True
             return [1]
         if self.stop_when_frozen and self._frozen():
             self.frozen = True

@@ -127,7 +127,7 @@ class _Ladder:
         if method == "fsqp":
             plan = planner.run(x0, self.start, self.goal, self.hover, self.T, "objective",
                                max_iter=max_iter, deadline=self.share(last, FSQP_SHARE),
-                               method="fsqp")
+                               method="fsqp", screen=True)
             plan = planner.finish(plan, self.start, self.goal, self.hover, self.refine,
                                   self.deadline)
             return self._record(strategy, plan)

@@ -27,7 +27,7 @@ from ..bspline import BSplineBasis
 from ..errors import EquilibriumError, InfeasibleError, ProblemError
 from ..flatness import ParametricSystem
 from ..plan import Plan
-from .callbacks import FROZEN_WINDOW, Progress
+from .callbacks import FEASIBLE_TOL, FROZEN_WINDOW, Progress
 from .constraints import FAMILIES
 from .derivatives import ConstraintDerivatives
 from .initial_guess import ruckig_guess, straight_guess, toppra_guess
@@ -58,6 +58,15 @@ SCREEN_FAMILIES = ("collision", "floor")
 SCREEN_KEEP_M = 0.15
 SCREEN_ADD_M = 0.02
 SCREEN_ROUNDS = 3
+#: guarded row screening of the feasible SQP (Planner._fsqp_screened): the obstacle and floor
+#: rows farther than FSQP_SCREEN_KEEP_M (m) from their bound at the start are left out of its
+#: QPs, and every iterate is checked against them: one within SCREEN_ADD_M (or past it)
+#: stops the run, which restarts from the last iterate that met every row with the rows near
+#: it put back, up to FSQP_SCREEN_ROUNDS screened runs, then every row
+FSQP_SCREEN_KEEP_M = 0.15
+FSQP_SCREEN_ROUNDS = 3
+FSQP_SCREEN_GROWTH = 1.0
+FSQP_SCREEN = True
 #: the feasible SQP (CasADi's ``feasiblesqpmethod``, a trust-region SQP whose iterates all
 #: meet the constraints: each step is made feasible again by inner iterations on the
 #: linearized rows) with the objective's Hessian and DAQP QPs: the ladder's first attempt when
@@ -451,36 +460,47 @@ class Planner:
         opts["show_eval_warnings"] = False
         return ca.nlpsol("planner", "ipopt", nlp, opts)
 
-    def fsqp_solver(self, max_iter: int | None = None):
-        """The feasible SQP (see FSQP_OPTIONS), built once per iteration cap: the objective's
+    def fsqp_solver(self, max_iter: int | None = None, rows=None):
+        """The feasible SQP (see FSQP_OPTIONS), built once per iteration cap and row subset
+        (``rows``: the indices of the rows of g it keeps; None: all): the objective's
         Hessian (symmetric, convex), the per-instant rows and Jacobian when compiled."""
-        key = (max_iter, self.derivs.compiled)
+        key = (max_iter, self.derivs.compiled, None if rows is None else _rows_key(rows))
         if key not in self._fsqp:
-            from .callbacks import FEASIBLE_TOL
             X, Pp = self.nlp["x"], self.nlp["p"]
+            nlp = self.nlp if rows is None else dict(self.nlp, g=self.nlp["g"][rows.tolist()])
             lam_f = ca.MX.sym("lam_f")
-            lam_g = ca.MX.sym("lam_g", self.nlp["g"].sparsity())
+            lam_g = ca.MX.sym("lam_g", nlp["g"].sparsity())
             H = self.objective_hessian()
             opts = dict(FSQP_OPTIONS, print_time=False, error_on_fail=False,
                         max_iter=max_iter or self.problem.solver["max_iter"],
                         optim_tol=max(self.problem.solver["tol"], FSQP_OPTIM_TOL),
                         feas_tol=FEASIBLE_TOL,
-                        iteration_callback=self._callback(None))
+                        iteration_callback=self._callback(rows))
             opts["hess_lag"] = ca.Function("nlp_hess_l", [X, Pp, lam_f, lam_g], [lam_f * H],
                                            ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
             if self.derivs.compiled:
-                opts["g"] = self.g_fun
-                opts["jac_g"] = ca.Function("nlp_jac_g", [X, Pp], [self.derivs.jac],
+                g_all, J_all = self.derivs.g, self.derivs.jac
+                if rows is not None:
+                    r = rows.tolist()
+                    g_all, J_all = g_all[r], J_all[r, :]
+                opts["g"] = ca.Function("nlp_g", [X, Pp], [g_all], ["x", "p"], ["g"])
+                opts["jac_g"] = ca.Function("nlp_jac_g", [X, Pp], [J_all],
                                             ["x", "p"], ["jac_g_x"])
             with quiet_stdout():
-                self._fsqp[key] = ca.nlpsol("planner_fsqp", "feasiblesqpmethod", self.nlp,
-                                            opts)
+                self._fsqp[key] = ca.nlpsol("planner_fsqp", "feasiblesqpmethod", nlp, opts)
         return self._fsqp[key]
+
+    @property
+    def f_fun(self):
+        """The NLP's objective as a Function of (x, p)."""
+        if getattr(self, "_f_fun", None) is None:
+            self._f_fun = ca.Function("nlp_f", [self.nlp["x"], self.nlp["p"]],
+                                      [self.nlp["f"]])
+        return self._f_fun
 
     def feasible(self, x, p) -> bool:
         """Whether ``x`` meets every row of the NLP (within callbacks.FEASIBLE_TOL), with
         the parameters ``p``."""
-        from .callbacks import FEASIBLE_TOL
         return bool(np.all(self._margins(x, p) >= -FEASIBLE_TOL))
 
     def project_feasible(self, x0, p, steps: int = PROJECT_STEPS):
@@ -493,7 +513,6 @@ class Planner:
             self._proj = ca.conic("planner_projection", "daqp",
                                   {"h": ca.Sparsity.diag(self.nx), "a": J},
                                   {"error_on_fail": False})
-        from .callbacks import FEASIBLE_TOL
         x = np.asarray(x0, float).copy()
         for k in range(steps + 1):  # a step after each check but the last
             g, J = self.jac_g(x, p)
@@ -788,7 +807,9 @@ class Planner:
         kw = dict(max_iter=max_iter, deadline=deadline, stall=stall, slow_s=slow_s,
                   diverge=diverge)
         t0 = time.perf_counter()
-        if method == "fsqp":
+        if method == "fsqp" and screen and FSQP_SCREEN and self.screenable.any():
+            out = self._fsqp_screened(x0, p_all, max_iter, deadline)
+        elif method == "fsqp":
             out = self._fsqp_run(x0, p_all, max_iter, deadline)
         elif not (screen and hessian == "objective" and lam is None and self.screenable.any()):
             out = self._ipopt(None, x0, p_all, hessian, lam, **kw)
@@ -883,34 +904,101 @@ class Planner:
                 "iterations": int(stats.get("iter_count", 0)), "f": float(sol["f"]),
                 "lam": (np.asarray(sol["lam_x"]).ravel(), lam_g)}
 
-    def _fsqp_run(self, x0, p_all, max_iter=None, deadline=None) -> dict:
-        """One feasible-SQP run (see FSQP_OPTIONS) from ``x0``, stopped at ``deadline``."""
-        solver = self.fsqp_solver(max_iter)
-        cb = self._callback(None)
+    def _fsqp_run(self, x0, p_all, max_iter=None, deadline=None, rows=None,
+                  guard=None) -> dict:
+        """One feasible-SQP run (see FSQP_OPTIONS) from ``x0``, stopped at ``deadline``, on
+        the rows ``rows`` of g (None: all; the multipliers returned cover every row, zero for
+        those left out).  ``guard``: called with each iterate, stops the run when it returns
+        True (status "guard")."""
+        solver = self.fsqp_solver(max_iter, rows)
+        cb = self._callback(rows)
         # only the deadline stops it: a trust-region step is short while the radius is, so
         # the objective's slow change is no sign of convergence (the stationary test stopped
         # s37 at iteration 5 of 24, objective 4 % above the optimum)
         cb.reset(deadline, linear=True)
         stationary, cb.stop_when_stationary = cb.stop_when_stationary, False
         cb.stop_when_frozen = True  # but a jammed one (callbacks.FROZEN_WINDOW) is stopped
+        cb.guard = guard
+        lbg, ubg = self._row_bounds(rows)
         try:
             with quiet_stdout():
-                sol = solver(x0=x0, p=p_all, lbx=self.lbx, ubx=self.ubx, lbg=self.lbg,
-                             ubg=self.ubg)
+                sol = solver(x0=x0, p=p_all, lbx=self.lbx, ubx=self.ubx, lbg=lbg, ubg=ubg)
         finally:
             cb.stop_when_stationary = stationary
             cb.stop_when_frozen = False
             cb.deadline = None
+            cb.guard = None
         stats = solver.stats()
         status = str(stats.get("return_status", "unknown"))
         ok = bool(stats.get("success", False)) and status == "Solve_Succeeded"
         if cb.stopped:
             status = "time limit"
+        elif cb.guarded:
+            status = "guard"
         elif cb.frozen:
             status = f"jammed (the objective unchanged over {FROZEN_WINDOW} iterations)"
+        lam_g = np.asarray(sol["lam_g"]).ravel()
+        if rows is not None:
+            full = np.zeros(self.ng)
+            full[rows] = lam_g
+            lam_g = full
         return {"x": np.asarray(sol["x"]).ravel(), "ok": ok, "status": status,
                 "iterations": int(stats.get("iter_count", 0)), "f": float(sol["f"]),
-                "lam": (np.asarray(sol["lam_x"]).ravel(), np.asarray(sol["lam_g"]).ravel())}
+                "lam": (np.asarray(sol["lam_x"]).ravel(), lam_g)}
+
+    def _fsqp_screened(self, x0, p_all, max_iter=None, deadline=None) -> dict:
+        """The feasible SQP with row screening, guarded (see FSQP_SCREEN_KEEP_M): the
+        screenable rows (SCREEN_FAMILIES) farther than FSQP_SCREEN_KEEP_M from their bound at
+        ``x0`` are left out, and every iterate is checked against them.  When one comes
+        within SCREEN_ADD_M of its bound (or past it), the run stops; the rows near its last
+        iterate that met every row go back in and the run restarts from that iterate.  A run
+        that converges with every left-out row more than SCREEN_ADD_M inside its bound is a
+        solution of the whole NLP (those rows' multipliers are zero).  At most
+        FSQP_SCREEN_ROUNDS screened runs, then one with every row; each run meets every row
+        at its end.  ``x0`` must meet every row."""
+        screenable = self.screenable
+        keep = ~screenable | (self._margins(x0, p_all) < FSQP_SCREEN_KEEP_M)
+        x, iters, rounds, out = np.asarray(x0, float), 0, [], None
+        keep_m = FSQP_SCREEN_KEEP_M
+        for r in range(FSQP_SCREEN_ROUNDS + 1):
+            full = bool(keep.all()) or r == FSQP_SCREEN_ROUNDS
+            rows = None if full else np.flatnonzero(keep)
+            guard = None if full else _ScreenGuard(self, p_all, ~keep, x)
+            out = self._fsqp_run(x, p_all, max_iter, deadline, rows, guard)
+            iters += out["iterations"]
+            rounds.append({"rows": int(keep.sum()), "iterations": out["iterations"],
+                           "status": out["status"]})
+            if full:
+                break
+            m = self._margins(out["x"], p_all)
+            broke = np.any(m[~keep] < -FEASIBLE_TOL)
+            if out["status"] == "guard" or broke:
+                # back to the last iterate that met every row; the rows near it and those
+                # that came near the bound (or past it) put back
+                retry = out["status"] == "guard" or out["ok"]
+                x = guard.last_ok
+                if broke and retry and -m[~keep].min() <= SCREEN_ADD_M:
+                    # the step that broke a left-out row (a few mm, measured: c1_sphere_low's
+                    # fifth step, 9 mm into the sphere's margin) projected back onto every
+                    # row keeps the step's progress
+                    xp = self.project_feasible(out["x"], p_all)
+                    if xp is not None:
+                        x = xp
+                out.update(x=x, ok=False, f=float(self.f_fun(x, p_all)))
+                keep_m *= FSQP_SCREEN_GROWTH
+                keep |= self._margins(x, p_all) < keep_m
+                keep |= ~keep & (m < SCREEN_ADD_M)
+                if not retry:  # stopped otherwise (time limit, jammed)
+                    break
+                continue
+            x = out["x"]
+            add = ~keep & (m < SCREEN_ADD_M)
+            if not out["ok"] or not add.any():
+                break
+            keep_m *= FSQP_SCREEN_GROWTH
+            keep |= self._margins(x, p_all) < keep_m
+        out.update(iterations=iters, screening=rounds)
+        return out
 
     def _plan(self, x, start, goal, T, info) -> Plan:
         P = self._params(start, goal, T)
@@ -921,6 +1009,25 @@ class Planner:
                     samples=self.N, compiled_derivatives=self.derivs.compiled,
                     degree=self.degree, segments=self.segments)
         return Plan(self.problem, self.basis, coeffs, T, info=info)
+
+
+class _ScreenGuard:
+    """The guard of a screened feasible-SQP run (:meth:`Planner._fsqp_screened`): checks
+    each iterate against the rows left out (``out``, a mask over g), remembers the last
+    iterate that met them all (``last_ok``; the run's own rows it meets by construction),
+    and stops the run when one of them is within SCREEN_ADD_M of its bound or past it."""
+
+    def __init__(self, planner, p, out, x0):
+        self.pl, self.p, self.out = planner, p, out
+        self.last_ok, self.last_f, self.hit = np.asarray(x0, float).copy(), None, False
+
+    def __call__(self, x, f=None) -> bool:
+        m = self.pl._margins(x, self.p)[self.out]
+        low = float(m.min()) if m.size else np.inf
+        if low >= -FEASIBLE_TOL:
+            self.last_ok, self.last_f = np.asarray(x, float).copy(), f
+        self.hit = low < SCREEN_ADD_M
+        return self.hit
 
 
 def _limit_bounds(families) -> tuple[list, list]:

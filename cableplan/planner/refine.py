@@ -27,6 +27,8 @@ TIGHTEN_ROUNDS = 3
 #: far past it (generated s8: a robot's tilt 7 deg over between instants, 60 margins) wants
 #: an instant of its own
 TIGHTEN_MAX_MARGINS = 4.0
+#: dense-grid neighbours on either side of each exceeded instant given to a refinement
+REFINE_NEIGHBOURS = 1
 TR_CONVERGED = "Solve_Succeeded (feasible, the step below the feasibility tolerance)"
 
 
@@ -47,45 +49,21 @@ def finish(planner, plan: Plan, start, goal, hover, refine: int, deadline=None) 
             return tight
     if ok and violated and refine > 0 and (deadline is None
                                            or time.perf_counter() < deadline):
-        exceeded = exceeded_instants(planner, plan)
-        lam = getattr(plan, "lam", None)
-        if lam is not None and exceeded.size and not plan.info.get("refined_warm"):
-            # first, the same instants plus those of the dense grid where a row of the NLP
-            # (with its margin) is exceeded, warm-started from the solution's multipliers
-            # (the old instants' rows keep theirs): a few iterations when the violation is
-            # a narrow peak (measured: c1_min_time's 6.27 rad/s body-rate peak)
-            tau2 = np.union1d(planner.tau, exceeded)
-            warm = True
-        else:
-            # twice as many instants plus the exceeded ones, cold: a narrow peak between
-            # instants (seen: a 40 ms body-rate peak between instants 19 ms apart) gets
-            # an instant of its own
-            N2 = 2 * planner.N
-            tau2 = np.union1d((np.arange(N2) + 0.5) / N2, exceeded)
-            warm = False
-        finer = type(planner)(planner.problem, tau=tau2, progress=planner.progress,
-                        segments=planner.segments)
-        finer._scale = planner._scale
-        x0 = finer._pack(plan.coeffs, plan.duration)
-        fp = None
-        if plan.info.get("method") == "feasible SQP":
-            # a feasible SQP's plan is re-solved by it too, from the plan projected onto the
-            # finer grid's rows (the new instants' rows are the ones it breaks)
-            # (when the projection fails, IPOPT's warm re-solve below: measured on generated
-            # s91, it solved in 16 iterations where the feasible SQP from the attempt's own
-            # start, projected onto the finer grid, ran out of its 150)
-            xf = finer.project_feasible(x0, finer.parameters(start, goal, hover,
-                                                             plan.duration))
-            if xf is not None:
-                fp = finer.run(xf, start, goal, hover, plan.duration, "objective",
-                               deadline=deadline, method="fsqp",
-                               max_iter=min(FSQP_MAX_ITER, planner.problem.solver["max_iter"]))
-                warm = False
-        if fp is None:
-            lam2 = map_multipliers(finer, planner, lam) if warm else None
-            fp = finer.run(x0, start, goal, hover, plan.duration, plan.info["hessian"],
-                           lam=lam2, deadline=deadline, stall=True)
-        fp.info["refined_warm"] = warm
+        # the instants where a row is exceeded and their dense-grid neighbours first (a narrow
+        # peak, given only its own instants, moves to the side: generated s65's body rate,
+        # 21 rad/s between instants against 9.5, went on for three refinements and failed;
+        # with the neighbours, one refinement); when that solve fails, the exceeded instants
+        # alone (generated s53: the feasible SQP on the denser grid jammed)
+        finer, fp = _refined(planner, plan, start, goal, hover, deadline, REFINE_NEIGHBOURS)
+        if not fp.info["ipopt_success"] and REFINE_NEIGHBOURS and (
+                deadline is None or time.perf_counter() < deadline):
+            first = fp
+            finer, fp = _refined(planner, plan, start, goal, hover, deadline, 0)
+            fp.info["iterations"] += first.info["iterations"]
+            fp.info["solve_time_s"] += first.info["solve_time_s"]
+            fp.info["neighbours_failed"] = {"samples": first.info["samples"],
+                                            "iterations": first.info["iterations"],
+                                            "status": first.info["status"]}
         fp = finer.finish(fp, start, goal, hover, refine - 1, deadline)
         fp.info["solve_time_s"] += plan.info["solve_time_s"]
         fp.info["iterations"] += plan.info["iterations"]
@@ -105,6 +83,50 @@ def finish(planner, plan: Plan, start, goal, hover, refine: int, deadline=None) 
         plan.info.update(success=False)
     plan.info["binding"] = chk["binding"] if not plan.info["success"] else None
     return plan
+
+
+def _refined(planner, plan, start, goal, hover, deadline, neighbours: int):
+    """(finer planner, plan): ``plan`` re-solved on more instants (see :func:`finish`), not
+    yet checked."""
+    exceeded = exceeded_instants(planner, plan, neighbours=neighbours)
+    lam = getattr(plan, "lam", None)
+    if lam is not None and exceeded.size and not plan.info.get("refined_warm"):
+        # first, the same instants plus those of the dense grid where a row of the NLP
+        # (with its margin) is exceeded, warm-started from the solution's multipliers
+        # (the old instants' rows keep theirs): a few iterations when the violation is
+        # a narrow peak (measured: c1_min_time's 6.27 rad/s body-rate peak)
+        tau2 = np.union1d(planner.tau, exceeded)
+        warm = True
+    else:
+        # twice as many instants plus the exceeded ones, cold: a narrow peak between
+        # instants (seen: a 40 ms body-rate peak between instants 19 ms apart) gets
+        # an instant of its own
+        N2 = 2 * planner.N
+        tau2 = np.union1d((np.arange(N2) + 0.5) / N2, exceeded)
+        warm = False
+    finer = type(planner)(planner.problem, tau=tau2, progress=planner.progress,
+                          segments=planner.segments)
+    finer._scale = planner._scale
+    x0 = finer._pack(plan.coeffs, plan.duration)
+    fp = None
+    if plan.info.get("method") == "feasible SQP":
+        # a feasible SQP's plan is re-solved by it too, from the plan projected onto the
+        # finer grid's rows (the new instants' rows are the ones it breaks)
+        # (when the projection fails, IPOPT's warm re-solve below: measured on generated
+        # s91, it solved in 16 iterations where the feasible SQP from the attempt's own
+        # start, projected onto the finer grid, ran out of its 150)
+        xf = finer.project_feasible(x0, finer.parameters(start, goal, hover, plan.duration))
+        if xf is not None:
+            fp = finer.run(xf, start, goal, hover, plan.duration, "objective",
+                           deadline=deadline, method="fsqp",
+                           max_iter=min(FSQP_MAX_ITER, planner.problem.solver["max_iter"]))
+            warm = False
+    if fp is None:
+        lam2 = map_multipliers(finer, planner, lam) if warm else None
+        fp = finer.run(x0, start, goal, hover, plan.duration, plan.info["hessian"],
+                       lam=lam2, deadline=deadline, stall=True)
+    fp.info["refined_warm"] = warm
+    return finer, fp
 
 
 def dense_rows(planner, plan, n: int | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -233,11 +255,14 @@ def _tighten_rounds(planner, plan, start, goal, hover, deadline, rounds) -> Plan
     return None
 
 
-def exceeded_instants(planner, plan, n: int | None = None) -> np.ndarray:
-    """Normalized instants of a dense grid where some NLP row exceeds its bounds."""
+def exceeded_instants(planner, plan, n: int | None = None, neighbours: int = 0) -> np.ndarray:
+    """Normalized instants of a dense grid where some NLP row exceeds its bounds, and
+    ``neighbours`` dense-grid instants on either side of each."""
     tau, G = dense_rows(planner, plan, n)
     lb, ub = planner.instant_rows
     bad = np.any((G < lb[:, None]) | (G > ub[:, None]) | ~np.isfinite(G), axis=0)
+    for k in range(1, neighbours + 1):
+        bad = bad | np.roll(bad, k) | np.roll(bad, -k)  # (the grid's ends left out anyway)
     idx = np.flatnonzero(bad)
     if idx.size > planner.N:  # a long stretch: every few of its instants is enough
         idx = idx[np.linspace(0, idx.size - 1, planner.N).astype(int)]
