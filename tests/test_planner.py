@@ -567,3 +567,28 @@ def test_exceeded_instants_are_where_the_plan_breaks_a_row(c1):
     want = np.union1d(base, np.linspace(0.0, 1.0, 801)[1:-1][thrust > level])
     assert base.size < 20 and want.size > base.size + 30 and want.size <= planner.N
     np.testing.assert_allclose(tau, want, atol=1e-12)
+
+
+def test_exceeded_instants_with_their_neighbours(c1):
+    """With ``neighbours=1`` the refinement also gets the dense-grid instant either side of
+    each exceeded one (a narrow peak then cannot move to the side of its own instant)."""
+    from cableplan.planner.refine import exceeded_instants
+    prob, planner, plan = c1
+    fam = np.array(planner.row_family)
+    lb, ub = (b.copy() for b in planner.instant_rows)
+    S = plan.sample(np.linspace(0.0, plan.duration, 801))
+    thrust = S["robots"]["cf1"]["thrust"][1:-1]
+    ub[np.flatnonzero(fam == "thrust")[0]] = float(np.max(thrust)) - 1e-6  # one narrow peak
+    saved = planner.instant_rows
+    planner.instant_rows = (lb, ub)
+    try:
+        alone = exceeded_instants(planner, plan, n=801)
+        wide = exceeded_instants(planner, plan, n=801, neighbours=1)
+    finally:
+        planner.instant_rows = saved
+    grid = np.linspace(0.0, 1.0, 801)[1:-1]
+    k = np.flatnonzero(np.isin(grid, alone))
+    want = grid[np.unique(np.clip(np.concatenate([k - 1, k, k + 1]), 0, grid.size - 1))]
+    assert alone.size >= 1
+    np.testing.assert_allclose(wide, want, atol=1e-12)
+    assert set(np.round(alone, 12)) <= set(np.round(wide, 12)) and wide.size > alone.size

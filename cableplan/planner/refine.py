@@ -261,8 +261,10 @@ def exceeded_instants(planner, plan, n: int | None = None, neighbours: int = 0) 
     tau, G = dense_rows(planner, plan, n)
     lb, ub = planner.instant_rows
     bad = np.any((G < lb[:, None]) | (G > ub[:, None]) | ~np.isfinite(G), axis=0)
+    hit = bad.copy()
     for k in range(1, neighbours + 1):
-        bad = bad | np.roll(bad, k) | np.roll(bad, -k)  # (the grid's ends left out anyway)
+        bad[k:] |= hit[:-k]
+        bad[:-k] |= hit[k:]
     idx = np.flatnonzero(bad)
     if idx.size > planner.N:  # a long stretch: every few of its instants is enough
         idx = idx[np.linspace(0, idx.size - 1, planner.N).astype(int)]
