@@ -107,3 +107,16 @@ def test_the_guard_on_margins_written_by_hand():
     assert not g(np.array([1.0]), 5.0)
     assert g(np.array([3.0]), 3.0)
     assert g.last_ok[0] == 1.0 and g.last_f == 5.0  # the last point that met every row
+
+
+
+def test_too_few_rows_to_leave_out_and_nothing_is_screened(monkeypatch):
+    """When screening would leave out less than FSQP_SCREEN_MIN_OUT of the rows (the floor
+    rows only, without obstacles: 27-46 % on the generated suite), the run keeps every row;
+    here c1_sphere_low's 69 % against a threshold raised to 75 %."""
+    pl, args, p, x = _setup()
+    out = (pl._margins(x, p) >= nlp.FSQP_SCREEN_KEEP_M) & pl.screenable
+    assert 0.6 < out.mean() < 0.75
+    monkeypatch.setattr(nlp, "FSQP_SCREEN_MIN_OUT", 0.75)
+    plan = pl.run(x, *args, "objective", max_iter=150, method="fsqp", screen=True)
+    assert plan.info["ipopt_success"] and "screening" not in plan.info

@@ -63,9 +63,14 @@ SCREEN_ROUNDS = 3
 #: QPs, and every iterate is checked against them: one within SCREEN_ADD_M (or past it)
 #: stops the run, which restarts from the last iterate that met every row with the rows near
 #: it put back, up to FSQP_SCREEN_ROUNDS screened runs, then every row
+#: ... only when that leaves out at least FSQP_SCREEN_MIN_OUT of the rows: a row's removal can
+#: change the solve's path (DAQP's steps differ in the last digits), which pays when the QPs
+#: shrink a lot.  Measured on the generated suite: with obstacles, 56-87 % of the rows left
+#: out (s92 29 -> 16 s, s10 5.0 -> 2.9 s, s78 3.6 -> 1.7 s); without (the floor rows only,
+#: 27-46 % left out), no problem faster, and s79 0.9 -> 3.2 s, a7_sideways 2.0 -> 5.0 s
+FSQP_SCREEN_MIN_OUT = 0.5
 FSQP_SCREEN_KEEP_M = 0.15
 FSQP_SCREEN_ROUNDS = 3
-FSQP_SCREEN_GROWTH = 1.0
 FSQP_SCREEN = True
 #: the feasible SQP (CasADi's ``feasiblesqpmethod``, a trust-region SQP whose iterates all
 #: meet the constraints: each step is made feasible again by inner iterations on the
@@ -951,15 +956,20 @@ class Planner:
         screenable rows (SCREEN_FAMILIES) farther than FSQP_SCREEN_KEEP_M from their bound at
         ``x0`` are left out, and every iterate is checked against them.  When one comes
         within SCREEN_ADD_M of its bound (or past it), the run stops; the rows near its last
-        iterate that met every row go back in and the run restarts from that iterate.  A run
+        iterate that met every row go back in and the run restarts from that iterate (or from
+        the stopping iterate projected onto every row, when it went at most SCREEN_ADD_M past
+        a left-out row: its progress kept; a deeper crossing's projection, measured on
+        generated s57, 4 cm past, led to a local optimum 6x higher).  A run
         that converges with every left-out row more than SCREEN_ADD_M inside its bound is a
         solution of the whole NLP (those rows' multipliers are zero).  At most
         FSQP_SCREEN_ROUNDS screened runs, then one with every row; each run meets every row
-        at its end.  ``x0`` must meet every row."""
+        at its end.  ``x0`` must meet every row.  When fewer than FSQP_SCREEN_MIN_OUT of the
+        rows would be left out, one run with every row."""
         screenable = self.screenable
         keep = ~screenable | (self._margins(x0, p_all) < FSQP_SCREEN_KEEP_M)
+        if keep.mean() > 1.0 - FSQP_SCREEN_MIN_OUT:
+            return self._fsqp_run(x0, p_all, max_iter, deadline)  # not worth it
         x, iters, rounds, out = np.asarray(x0, float), 0, [], None
-        keep_m = FSQP_SCREEN_KEEP_M
         for r in range(FSQP_SCREEN_ROUNDS + 1):
             full = bool(keep.all()) or r == FSQP_SCREEN_ROUNDS
             rows = None if full else np.flatnonzero(keep)
@@ -985,9 +995,7 @@ class Planner:
                     if xp is not None:
                         x = xp
                 out.update(x=x, ok=False, f=float(self.f_fun(x, p_all)))
-                keep_m *= FSQP_SCREEN_GROWTH
-                keep |= self._margins(x, p_all) < keep_m
-                keep |= ~keep & (m < SCREEN_ADD_M)
+                keep |= (self._margins(x, p_all) < FSQP_SCREEN_KEEP_M) | (m < SCREEN_ADD_M)
                 if not retry:  # stopped otherwise (time limit, jammed)
                     break
                 continue
@@ -995,8 +1003,7 @@ class Planner:
             add = ~keep & (m < SCREEN_ADD_M)
             if not out["ok"] or not add.any():
                 break
-            keep_m *= FSQP_SCREEN_GROWTH
-            keep |= self._margins(x, p_all) < keep_m
+            keep |= self._margins(x, p_all) < FSQP_SCREEN_KEEP_M
         out.update(iterations=iters, screening=rounds)
         return out
 
