@@ -110,13 +110,13 @@ def test_the_guard_on_margins_written_by_hand():
 
 
 
-def test_too_few_rows_to_leave_out_and_nothing_is_screened(monkeypatch):
-    """When screening would leave out less than FSQP_SCREEN_MIN_OUT of the rows (the floor
-    rows only, without obstacles: 27-46 % on the generated suite), the run keeps every row;
-    here c1_sphere_low's 69 % against a threshold raised to 75 %."""
+
+def test_without_obstacles_nothing_is_screened():
+    """Without obstacles only the floor rows could go (27-46 % of the rows on the generated
+    suite): the run keeps every row.  The same planner with its problem's obstacles taken
+    away (the rows are the planner's own; only the rule is looked at)."""
+    import dataclasses
     pl, args, p, x = _setup()
-    out = (pl._margins(x, p) >= nlp.FSQP_SCREEN_KEEP_M) & pl.screenable
-    assert 0.6 < out.mean() < 0.75
-    monkeypatch.setattr(nlp, "FSQP_SCREEN_MIN_OUT", 0.75)
+    pl.problem = dataclasses.replace(pl.problem, obstacles=[])
     plan = pl.run(x, *args, "objective", max_iter=150, method="fsqp", screen=True)
     assert plan.info["ipopt_success"] and "screening" not in plan.info

@@ -63,12 +63,11 @@ SCREEN_ROUNDS = 3
 #: QPs, and every iterate is checked against them: one within SCREEN_ADD_M (or past it)
 #: stops the run, which restarts from the last iterate that met every row with the rows near
 #: it put back, up to FSQP_SCREEN_ROUNDS screened runs, then every row
-#: ... only when that leaves out at least FSQP_SCREEN_MIN_OUT of the rows: a row's removal can
-#: change the solve's path (DAQP's steps differ in the last digits), which pays when the QPs
-#: shrink a lot.  Measured on the generated suite: with obstacles, 56-87 % of the rows left
-#: out (s92 29 -> 16 s, s10 5.0 -> 2.9 s, s78 3.6 -> 1.7 s); without (the floor rows only,
-#: 27-46 % left out), no problem faster, and s79 0.9 -> 3.2 s, a7_sideways 2.0 -> 5.0 s
-FSQP_SCREEN_MIN_OUT = 0.5
+#: ... only for a problem with obstacles: a row's removal can change the solve's path (DAQP's
+#: steps differ in the last digits), which pays when the QPs shrink a lot.  Measured on the
+#: generated suite: with obstacles, 56-87 % of the rows left out at the start (s92 29 -> 16 s,
+#: s10 5.0 -> 2.9 s, s78 3.6 -> 1.7 s); without (the floor rows only, 27-46 % left out), no
+#: problem faster, and s79 0.9 -> 3.2 s, a7_sideways 2.0 -> 5.0 s
 FSQP_SCREEN_KEEP_M = 0.15
 FSQP_SCREEN_ROUNDS = 3
 FSQP_SCREEN = True
@@ -963,11 +962,10 @@ class Planner:
         that converges with every left-out row more than SCREEN_ADD_M inside its bound is a
         solution of the whole NLP (those rows' multipliers are zero).  At most
         FSQP_SCREEN_ROUNDS screened runs, then one with every row; each run meets every row
-        at its end.  ``x0`` must meet every row.  When fewer than FSQP_SCREEN_MIN_OUT of the
-        rows would be left out, one run with every row."""
+        at its end.  ``x0`` must meet every row.  Without obstacles, one run with every row."""
         screenable = self.screenable
         keep = ~screenable | (self._margins(x0, p_all) < FSQP_SCREEN_KEEP_M)
-        if keep.mean() > 1.0 - FSQP_SCREEN_MIN_OUT:
+        if not self.problem.obstacles:
             return self._fsqp_run(x0, p_all, max_iter, deadline)  # not worth it
         x, iters, rounds, out = np.asarray(x0, float), 0, [], None
         for r in range(FSQP_SCREEN_ROUNDS + 1):

@@ -29,6 +29,10 @@ TIGHTEN_ROUNDS = 3
 TIGHTEN_MAX_MARGINS = 4.0
 #: dense-grid neighbours on either side of each exceeded instant given to a refinement
 REFINE_NEIGHBOURS = 1
+#: the feasible SQP's re-solves (finer grid, tightened rows) screen their rows as its first
+#: run does (see nlp.FSQP_SCREEN_KEEP_M): on the finer grids most of their time was the QPs
+#: on every row (generated s8: 1.3 of 2.0 s at 176 instants)
+REFINE_SCREEN = True
 TR_CONVERGED = "Solve_Succeeded (feasible, the step below the feasibility tolerance)"
 
 
@@ -118,7 +122,7 @@ def _refined(planner, plan, start, goal, hover, deadline, neighbours: int):
         xf = finer.project_feasible(x0, finer.parameters(start, goal, hover, plan.duration))
         if xf is not None:
             fp = finer.run(xf, start, goal, hover, plan.duration, "objective",
-                           deadline=deadline, method="fsqp",
+                           deadline=deadline, method="fsqp", screen=REFINE_SCREEN,
                            max_iter=min(FSQP_MAX_ITER, planner.problem.solver["max_iter"]))
             warm = False
     if fp is None:
@@ -228,7 +232,7 @@ def _tighten_rounds(planner, plan, start, goal, hover, deadline, rounds) -> Plan
                 if x0 is None:
                     return None
                 fp = planner.run(x0, start, goal, hover, plan.duration, "objective",
-                                 deadline=deadline, method="fsqp",
+                                 deadline=deadline, method="fsqp", screen=REFINE_SCREEN,
                                  max_iter=min(FSQP_MAX_ITER, planner.problem.solver["max_iter"]))
                 if (fp.info["status"] == "Trust_Region_Radius_Becomes_Too_Small"
                         and planner.feasible(fp.x, p)):
