@@ -806,7 +806,8 @@ class Planner:
         that fails ends the loop (its point may break rows it was left without).
 
         ``method`` "fsqp": the feasible SQP (see FSQP_OPTIONS; the objective's Hessian, from a
-        feasible ``x0``, cold) instead of IPOPT."""
+        feasible ``x0``, cold) instead of IPOPT; with ``screen``, its guarded row screening
+        (see :meth:`_fsqp_screened`)."""
         p_all = self.parameters(start, goal, hover, T, theta)
         kw = dict(max_iter=max_iter, deadline=deadline, stall=stall, slow_s=slow_s,
                   diverge=diverge)
@@ -963,10 +964,9 @@ class Planner:
         solution of the whole NLP (those rows' multipliers are zero).  At most
         FSQP_SCREEN_ROUNDS screened runs, then one with every row; each run meets every row
         at its end.  ``x0`` must meet every row.  Without obstacles, one run with every row."""
-        screenable = self.screenable
-        keep = ~screenable | (self._margins(x0, p_all) < FSQP_SCREEN_KEEP_M)
         if not self.problem.obstacles:
             return self._fsqp_run(x0, p_all, max_iter, deadline)  # not worth it
+        keep = ~self.screenable | (self._margins(x0, p_all) < FSQP_SCREEN_KEEP_M)
         x, iters, rounds, out = np.asarray(x0, float), 0, [], None
         for r in range(FSQP_SCREEN_ROUNDS + 1):
             full = bool(keep.all()) or r == FSQP_SCREEN_ROUNDS
