@@ -7,6 +7,8 @@ the exact one).  The dense check uses exact signed distances.
 """
 from __future__ import annotations
 
+import functools
+
 import casadi as ca
 import numpy as np
 
@@ -152,16 +154,21 @@ class ObstacleConstraint(Constraint):
         best = (0.0, self.family)
         P = S["p"]
         pts = np.concatenate([P, segment_samples(P)], axis=-2)  # the points, then along
-        cl = getattr(self, "_cl_all", None)  # the segments (each with its clearance)
-        if cl is None or cl.size != pts.shape[-2]:
-            cl = np.array([c for _, c in self._clearances()]
-                          + [self.problem.clearance_cable] * (pts.shape[-2] - P.shape[-2]))
-            self._cl_all = cl
+        cl = self._cl_all  # the segments (each with its clearance)
         for k, ob in enumerate(self.problem.obstacles):
             v = max(0.0, float((cl - signed_distance(ob, pts)).max()))
             if v > best[0]:
                 best = (v, f"obstacles[{k}] ({ob.type}; penetration {v:.3g} m incl. clearance)")
         return best
+
+    @functools.cached_property
+    def _cl_all(self) -> np.ndarray:
+        """The clearance of each point :meth:`worst` checks: the cable points' (a robot's
+        point its own), then the cable's along every segment (``segment_samples``' order)."""
+        n = self.problem.system.n
+        along = (n - 1) * len(SEGMENT_FRACTIONS)
+        return np.array([c for _, c in self._clearances()]
+                        + [self.problem.clearance_cable] * along)
 
     def violation(self, S):
         return self.worst(S)[0]
