@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import functools
 import io
 import logging
 import os
@@ -494,13 +495,10 @@ class Planner:
                 self._fsqp[key] = ca.nlpsol("planner_fsqp", "feasiblesqpmethod", nlp, opts)
         return self._fsqp[key]
 
-    @property
+    @functools.cached_property
     def f_fun(self):
         """The NLP's objective as a Function of (x, p)."""
-        if getattr(self, "_f_fun", None) is None:
-            self._f_fun = ca.Function("nlp_f", [self.nlp["x"], self.nlp["p"]],
-                                      [self.nlp["f"]])
-        return self._f_fun
+        return ca.Function("nlp_f", [self.nlp["x"], self.nlp["p"]], [self.nlp["f"]])
 
     def feasible(self, x, p) -> bool:
         """Whether ``x`` meets every row of the NLP (within callbacks.FEASIBLE_TOL), with
@@ -806,13 +804,14 @@ class Planner:
         that fails ends the loop (its point may break rows it was left without).
 
         ``method`` "fsqp": the feasible SQP (see FSQP_OPTIONS; the objective's Hessian, from a
-        feasible ``x0``, cold) instead of IPOPT; with ``screen``, its guarded row screening
-        (see :meth:`_fsqp_screened`)."""
+        feasible ``x0``, cold) instead of IPOPT; with ``screen`` and obstacles, its guarded
+        row screening (see :meth:`_fsqp_screened`; without obstacles every row is kept)."""
         p_all = self.parameters(start, goal, hover, T, theta)
         kw = dict(max_iter=max_iter, deadline=deadline, stall=stall, slow_s=slow_s,
                   diverge=diverge)
         t0 = time.perf_counter()
-        if method == "fsqp" and screen and FSQP_SCREEN and self.screenable.any():
+        if (method == "fsqp" and screen and FSQP_SCREEN and self.problem.obstacles
+                and self.screenable.any()):
             out = self._fsqp_screened(x0, p_all, max_iter, deadline)
         elif method == "fsqp":
             out = self._fsqp_run(x0, p_all, max_iter, deadline)
@@ -900,14 +899,20 @@ class Planner:
         elif cb.diverged:
             status = (f"diverged (constraint violation {cb.history[-1][1]:.3g}, from "
                       f"{cb.history[0][1]:.3g})")
-        lam_g = np.asarray(sol["lam_g"]).ravel()
-        if rows is not None:
-            full = np.zeros(self.ng)
-            full[rows] = lam_g
-            lam_g = full
+        lam_g = self._full_multipliers(rows, sol["lam_g"])
         return {"x": np.asarray(sol["x"]).ravel(), "ok": ok, "status": status,
                 "iterations": int(stats.get("iter_count", 0)), "f": float(sol["f"]),
                 "lam": (np.asarray(sol["lam_x"]).ravel(), lam_g)}
+
+    def _full_multipliers(self, rows, lam_g) -> np.ndarray:
+        """The multipliers of a solve on the rows ``rows`` of g (None: all) over every row,
+        zero for those left out."""
+        lam_g = np.asarray(lam_g).ravel()
+        if rows is None:
+            return lam_g
+        full = np.zeros(self.ng)
+        full[rows] = lam_g
+        return full
 
     def _fsqp_run(self, x0, p_all, max_iter=None, deadline=None, rows=None,
                   guard=None) -> dict:
@@ -942,11 +947,7 @@ class Planner:
             status = "guard"
         elif cb.frozen:
             status = f"jammed (the objective unchanged over {FROZEN_WINDOW} iterations)"
-        lam_g = np.asarray(sol["lam_g"]).ravel()
-        if rows is not None:
-            full = np.zeros(self.ng)
-            full[rows] = lam_g
-            lam_g = full
+        lam_g = self._full_multipliers(rows, sol["lam_g"])
         return {"x": np.asarray(sol["x"]).ravel(), "ok": ok, "status": status,
                 "iterations": int(stats.get("iter_count", 0)), "f": float(sol["f"]),
                 "lam": (np.asarray(sol["lam_x"]).ravel(), lam_g)}
@@ -963,9 +964,8 @@ class Planner:
         that converges with every left-out row more than SCREEN_ADD_M inside its bound is a
         solution of the whole NLP (those rows' multipliers are zero).  At most
         FSQP_SCREEN_ROUNDS screened runs, then one with every row; each run meets every row
-        at its end.  ``x0`` must meet every row.  Without obstacles, one run with every row."""
-        if not self.problem.obstacles:
-            return self._fsqp_run(x0, p_all, max_iter, deadline)  # not worth it
+        at its end.  ``x0`` must meet every row.  (Only for problems with obstacles, see
+        :meth:`run`.)"""
         keep = ~self.screenable | (self._margins(x0, p_all) < FSQP_SCREEN_KEEP_M)
         x, iters, rounds, out = np.asarray(x0, float), 0, [], None
         for r in range(FSQP_SCREEN_ROUNDS + 1):
@@ -1001,7 +1001,7 @@ class Planner:
             add = ~keep & (m < SCREEN_ADD_M)
             if not out["ok"] or not add.any():
                 break
-            keep |= self._margins(x, p_all) < FSQP_SCREEN_KEEP_M
+            keep |= m < FSQP_SCREEN_KEEP_M  # (m: the margins at x)
         out.update(iterations=iters, screening=rounds)
         return out
 
