@@ -109,8 +109,6 @@ def test_the_guard_on_margins_written_by_hand():
     assert g.last_ok[0] == 1.0 and g.last_f == 5.0  # the last point that met every row
 
 
-
-
 def test_without_obstacles_nothing_is_screened():
     """Without obstacles only the floor rows could go (27-46 % of the rows on the generated
     suite): the run keeps every row.  The same planner with its problem's obstacles taken

@@ -101,6 +101,7 @@ def summary_dict(plan, exports: dict | None = None) -> dict:
         "verdict": info.get("verdict", "solved" if info.get("success") else "not_found"),
         "optimal": bool(info.get("optimal", bool(info.get("success")))),
         "attempts": [_attempt(a) for a in info.get("attempts", [])],
+        "criticality": _finite(info.get("criticality")),
     }
     if info.get("shorter_check") is not None or info.get("duration_search") is not None:
         out["duration_search"] = {"trials": info.get("duration_search"),
@@ -126,7 +127,19 @@ def _attempt(a: dict) -> dict:
         v = a.get(k)
         if v is not None and not (isinstance(v, float) and not np.isfinite(v)):
             out[k] = v
+    if _finite(a.get("criticality")) is not None:
+        out["criticality"] = _finite(a["criticality"])
+    r = a.get("resumed")
+    if r:
+        out["resumed"] = {"status": str(r["status"]), "iterations": int(r["iterations"]),
+                          "objective": _finite(r.get("f")),
+                          "criticality": _finite(r.get("criticality"))}
     return out
+
+
+def _finite(v):
+    """``v`` as a float, None when missing or not finite (JSON has no NaN)."""
+    return None if v is None or not np.isfinite(float(v)) else float(v)
 
 
 def write_files(out_dir, files: dict, summary: dict | None = None):

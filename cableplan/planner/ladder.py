@@ -92,6 +92,9 @@ class _Ladder:
             "binding": plan.info["check"].get("binding")})
         if plan.info.get("screening"):
             self.attempts[-1]["screening"] = plan.info["screening"]
+        for k in ("criticality", "resumed"):  # the feasible SQP's (see Planner._fsqp_checked)
+            if plan.info.get(k) is not None:
+                self.attempts[-1][k] = plan.info[k]
         self.candidates.append((score, plan, strategy))
         if plan.info.get("success") and self.solved is None:
             self.solved = plan

@@ -28,7 +28,7 @@ from ..bspline import BSplineBasis
 from ..errors import EquilibriumError, InfeasibleError, ProblemError
 from ..flatness import ParametricSystem
 from ..plan import Plan
-from .callbacks import FEASIBLE_TOL, FROZEN_WINDOW, Progress
+from .callbacks import FEASIBLE_TOL, FROZEN_WINDOW, STATIONARY_REL, Progress
 from .constraints import FAMILIES
 from .derivatives import ConstraintDerivatives
 from .initial_guess import ruckig_guess, straight_guess, toppra_guess
@@ -89,6 +89,47 @@ FSQP_OPTIM_TOL = 1e-6
 #: iterations of a feasible-SQP solve (measured from the guess on the generated problems:
 #: mostly 1-60, up to 110)
 FSQP_MAX_ITER = 150
+#: a feasible-SQP run's end is judged by the QP model of the whole NLP at its point
+#: (Planner.criticality: the objective's decrease that the QP on every row, linearized there,
+#: predicts within a box of FSQP_CRITICAL_BOX_M, relative to the objective; zero exactly at a
+#: first-order optimum).  A run stopped otherwise (jammed, time limit, trust region too
+#: small, iteration cap) at a point that meets every row where the prediction is at most
+#: FSQP_CRITICAL_REL (the stationary test's relative objective change, callbacks.
+#: STATIONARY_REL) has converged: measured, generated s27's finer grids jammed for 25
+#: iterations at 5e-5 (the ladder then spent the rest of 60 s on other attempts; now solved
+#: in 3 s).  CasADi's feasible SQP reports success when its trust region's model decrease is
+#: below its optimality tolerance (absolute), which a radius shrunk by rejected steps also
+#: gives: a success where the prediction is larger and a fraction of the model's step (1, 1/2,
+#: ... 1/2^FSQP_CRITICAL_HALVINGS) meets every row and lowers the objective by more than
+#: FSQP_CRITICAL_REL is overturned, at that better point.  Measured at the 107 successes on
+#: 96 generated problems: median 6e-7, p90 7e-5, seven above 1e-3 (s65 0.02, s53 0.08, s30
+#: 0.15, s57 0.17, s29 0.46, s92 0.997, s21 0.9999), on none of which such a step exists
+#: (the rows' curvature, which the model leaves out: on s29 no fraction down to 1/100 of the
+#: step met every row with 1 m or 1 cm boxes): those successes stand, and
+#: ``info['criticality']`` reports the prediction
+FSQP_CRITICAL_REL = STATIONARY_REL
+FSQP_CRITICAL_BOX_M = 1.0
+FSQP_CRITICAL_HALVINGS = 10
+#: a failed feasible-SQP run (jammed, time limit, trust region too small, iteration cap, or
+#: a success overturned, see above) that ends at a point meeting every row, not at a
+#: first-order optimum, is resumed from there on every row for up to FSQP_RESUME_ITER
+#: iterations (within the run's own cap: the attempt's iterations stay within
+#: ``solver.max_iter``) with DAQP's primal tolerance at FSQP_RESUME_PRIMAL_TOL, below the
+#: feasibility tolerance its inner iterations must reach (callbacks.FEASIBLE_TOL, 1e-7;
+#: DAQP's default is 1e-6, so a correction that must bring a row within 1e-7 of its bound can
+#: stall at 1e-6:
+#: measured, generated s27's inner iterations stuck at 1.2e-6 of infeasibility until the
+#: step was rejected).  The resumed run counts only when it ends at a first-order optimum.
+#: Measured: s55 jammed at 0.875 of the guess's objective (prediction 0.87), resumed 62
+#: iterations to 0.1116 (7e-4): 60 s at the limit -> 11.7 s; resumed screened, as its first
+#: run, it stopped at 0.116 with 0.034 after 219.  Not the default tolerance: from the guess,
+#: s65 crept from 0.110 to 0.087 over 150 iterations without converging (3 s before, then
+#: 60 s at the limit), a7_sideways 138 -> 147 iterations.  A reported success that stands is
+#: not resumed: s57's (0.17) would go from 0.0194 to 0.01604 in 8 iterations and s30's
+#: from 0.0431 to 0.0359, but s92's (0.997) ran 38 iterations to the attempt's deadline
+#: without converging (17 -> 48 s)
+FSQP_RESUME_ITER = FSQP_MAX_ITER
+FSQP_RESUME_PRIMAL_TOL = 1e-9
 #: Gauss-Newton steps of the projection of an initial point onto the rows' feasible set
 #: (Planner.project_feasible) before the feasible SQP, and how far inside (m of control-point
 #: motion along a row's gradient) it asks the violated and nearly active rows to come
@@ -97,6 +138,15 @@ PROJECT_PUSH_M = 1e-5
 #: (only the violated rows?, push in m) in the order tried (see project_feasible)
 PROJECT_PUSHES = ((False, PROJECT_PUSH_M), (True, PROJECT_PUSH_M / 10),
                   (True, PROJECT_PUSH_M / 100))
+
+
+def _unit_rows(J):
+    """(row norms, their inverses (1 for a zero row), the rows scaled to unit gradients) of a
+    constraint Jacobian: DAQP's tolerances are then metres of control-point motion for every
+    family (the body-rate rows' gradients are 1e3-1e4 times the others')."""
+    norm = np.sqrt(np.asarray(ca.sum2(J * J)).ravel())
+    w = 1.0 / np.where(norm > 0, norm, 1.0)
+    return norm, w, ca.mtimes(ca.diag(ca.DM(w)), J)
 
 
 def resolve_segments(problem) -> tuple[int, int]:
@@ -465,11 +515,13 @@ class Planner:
         opts["show_eval_warnings"] = False
         return ca.nlpsol("planner", "ipopt", nlp, opts)
 
-    def fsqp_solver(self, max_iter: int | None = None, rows=None):
+    def fsqp_solver(self, max_iter: int | None = None, rows=None, tight: bool = False):
         """The feasible SQP (see FSQP_OPTIONS), built once per iteration cap and row subset
         (``rows``: the indices of the rows of g it keeps; None: all): the objective's
-        Hessian (symmetric, convex), the per-instant rows and Jacobian when compiled."""
-        key = (max_iter, self.derivs.compiled, None if rows is None else _rows_key(rows))
+        Hessian (symmetric, convex), the per-instant rows and Jacobian when compiled.
+        ``tight``: DAQP's primal tolerance at FSQP_RESUME_PRIMAL_TOL."""
+        key = (max_iter, self.derivs.compiled, None if rows is None else _rows_key(rows),
+               tight)
         if key not in self._fsqp:
             X, Pp = self.nlp["x"], self.nlp["p"]
             nlp = self.nlp if rows is None else dict(self.nlp, g=self.nlp["g"][rows.tolist()])
@@ -481,6 +533,9 @@ class Planner:
                         optim_tol=max(self.problem.solver["tol"], FSQP_OPTIM_TOL),
                         feas_tol=FEASIBLE_TOL,
                         iteration_callback=self._callback(rows))
+            if tight:
+                opts["qpsol_options"] = dict(opts["qpsol_options"],
+                                             daqp={"primal_tol": FSQP_RESUME_PRIMAL_TOL})
             opts["hess_lag"] = ca.Function("nlp_hess_l", [X, Pp, lam_f, lam_g], [lam_f * H],
                                            ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
             if self.derivs.compiled:
@@ -505,6 +560,114 @@ class Planner:
         the parameters ``p``."""
         return bool(np.all(self._margins(x, p) >= -FEASIBLE_TOL))
 
+    @functools.cached_property
+    def _model_functions(self):
+        """(f, its gradient, the objective's Hessian) as one Function of (x, p), and the QP
+        solver (DAQP) of :meth:`criticality`."""
+        X, Pp, f = self.nlp["x"], self.nlp["p"], self.nlp["f"]
+        fgh = ca.Function("nlp_f_grad_hess", [X, Pp],
+                          [f, ca.gradient(f, X), self.objective_hessian()])
+        qp = ca.conic("planner_criticality", "daqp",
+                      {"h": fgh.sparsity_out(2), "a": self.jac_g.sparsity_out(1)},
+                      {"error_on_fail": False})
+        return fgh, qp
+
+    def criticality(self, x, p):
+        """How far ``x`` is from a first-order optimum of the NLP: (rel, d), ``rel`` the
+        relative objective decrease the QP model predicts there, min grad f.d + d'Hd/2 (H
+        the objective's Hessian, as in the feasible SQP) over the rows linearized at ``x``
+        and the variable bounds, |d| <= FSQP_CRITICAL_BOX_M, divided by |f| (at least 1e-3),
+        and ``d`` its step.  ``rel`` is zero exactly when the first-order optimality
+        conditions hold at ``x`` (d = 0 then solves the QP), inf when the QP fails.  Rows
+        scaled to unit gradients (:func:`_unit_rows`), as in :meth:`project_feasible`."""
+        fgh, qp = self._model_functions
+        f, gf, H = fgh(x, p)
+        g, J = self.jac_g(x, p)
+        g, gf = np.asarray(g).ravel(), np.asarray(gf).ravel()
+        _, w, A = _unit_rows(J)
+        box = FSQP_CRITICAL_BOX_M
+        sol = qp(h=H, g=gf, a=A, lba=w * (self.lbg - g),
+                 uba=w * (self.ubg - g), lbx=np.maximum(self.lbx - x, -box),
+                 ubx=np.minimum(self.ubx - x, box))
+        d = np.asarray(sol["x"]).ravel()
+        if not qp.stats().get("success", False) or not np.all(np.isfinite(d)):
+            return np.inf, None
+        model = float(gf @ d + 0.5 * d @ np.asarray(ca.mtimes(H, d)).ravel())
+        return max(-model, 0.0) / max(abs(float(f)), 1e-3), d
+
+    def _fsqp_checked(self, out, p_all, deadline=None, resume: bool = True,
+                      max_iter: int | None = None) -> dict:
+        """A feasible-SQP result judged at its point (see FSQP_CRITICAL_REL).  A run stopped
+        otherwise (jammed, time limit, trust region too small, iteration cap) at a point that
+        meets every row, where the QP model predicts at most FSQP_CRITICAL_REL, has
+        converged.  A success where the model predicts more, and a step along the model's
+        direction (halved up to FSQP_CRITICAL_HALVINGS times) meets every row and lowers the
+        objective by more than FSQP_CRITICAL_REL, has not: it ends at that better point.  (A
+        prediction that no such step realizes is the constraints' curvature, which the model
+        leaves out; the success stands.)  ``out['criticality']``: the prediction.
+
+        A failed run that ends at a point meeting every row, not at a first-order optimum,
+        is then resumed (``resume``, see FSQP_RESUME_ITER) within what is left of the run's
+        ``max_iter`` (None: ``solver.max_iter``) and ``deadline``; the resumed run replaces it
+        when it ends at one.  Its iterations count either way; ``out['resumed']``: its
+        status, iterations, objective and prediction."""
+        out = self._fsqp_judged(out, p_all)
+        rel = out.get("criticality")
+        left = min(FSQP_RESUME_ITER,
+                   (max_iter or self.problem.solver["max_iter"]) - out["iterations"])
+        # (a judged point meets every row: _fsqp_judged sets the criticality only there)
+        if (not resume or out["ok"] or rel is None or rel <= FSQP_CRITICAL_REL or left < 1
+                or (deadline is not None and time.perf_counter() >= deadline)):
+            return out
+        r2 = self._fsqp_run(out["x"], p_all, left, deadline, tight=True)
+        r2 = self._fsqp_judged(r2, p_all)
+        rel2 = r2.get("criticality")
+        resumed = {"status": r2["status"], "iterations": r2["iterations"], "f": r2["f"],
+                   "criticality": rel2}
+        if r2["ok"] and rel2 is not None and rel2 <= FSQP_CRITICAL_REL:
+            r2.update(iterations=out["iterations"] + r2["iterations"], resumed=resumed,
+                      status=f"{r2['status']} (resumed from {out['status']}, objective "
+                             f"{out['f']:.4g}, with DAQP's primal tolerance "
+                             f"{FSQP_RESUME_PRIMAL_TOL:g})")
+            if "screening" in out:
+                r2["screening"] = out["screening"]
+            return r2
+        out.update(iterations=out["iterations"] + r2["iterations"], resumed=resumed)
+        return out
+
+    def _fsqp_judged(self, out, p_all) -> dict:
+        """The criticality judgement of :meth:`_fsqp_checked` alone."""
+        stopped = (out["status"] in ("time limit", "Trust_Region_Radius_Becomes_Too_Small",
+                                     "Maximum_Iterations_Exceeded")
+                   or out["status"].startswith("jammed"))
+        x = out["x"]
+        if not (out["ok"] or stopped) or not self.feasible(x, p_all):
+            return out
+        rel, d = self.criticality(x, p_all)
+        out["criticality"] = rel
+        if not out["ok"]:
+            if rel <= FSQP_CRITICAL_REL:
+                out.update(ok=True, status=f"Solve_Succeeded ({out['status']}, at a "
+                                           f"first-order optimum: its QP model predicts "
+                                           f"{rel:.2g})")
+            return out
+        if rel <= FSQP_CRITICAL_REL or d is None:
+            return out
+        f0 = float(self.f_fun(x, p_all))
+        step = 1.0
+        for _ in range(FSQP_CRITICAL_HALVINGS + 1):
+            xs = x + step * d
+            fs = float(self.f_fun(xs, p_all))
+            if fs < f0 - FSQP_CRITICAL_REL * max(abs(f0), 1e-3) and self.feasible(xs, p_all):
+                out.update(x=xs, f=fs, ok=False,
+                           status=f"stopped short of an optimum (its QP model predicts "
+                                  f"{rel:.2g} of the objective; {step:.3g} of its step meets "
+                                  f"every row and lowers the objective by "
+                                  f"{(f0 - fs) / max(abs(f0), 1e-3):.2g})")
+                break
+            step /= 2
+        return out
+
     def project_feasible(self, x0, p, steps: int = PROJECT_STEPS):
         """``x0`` moved onto the feasible set of the rows, or None: Gauss-Newton projection
         steps, each the smallest move of the free control points (Euclidean, m) that meets
@@ -523,10 +686,7 @@ class Planner:
                 return x
             if k == steps:
                 return None
-            # rows scaled to unit gradients, so that DAQP's tolerances are in metres of motion
-            # for every family (the body-rate rows' gradients are 1e3-1e4 times the others')
-            norm = np.sqrt(np.asarray(ca.sum2(J * J)).ravel())
-            w = 1.0 / np.where(norm > 0, norm, 1.0)
+            norm, w, A = _unit_rows(J)  # rows scaled to unit gradients
             lba, uba = w * (self.lbg - g), w * (self.ubg - g)
             # the rows violated or nearly active (with a gradient) are asked to come
             # PROJECT_PUSH_M inside: those the linearized step would leave on their bound
@@ -535,7 +695,6 @@ class Planner:
             wide = uba - lba > 4 * PROJECT_PUSH_M
             lo = wide & (norm > 1e-12) & (-lba < PROJECT_PUSH_M)
             hi = wide & (norm > 1e-12) & (uba < PROJECT_PUSH_M)
-            A = ca.mtimes(ca.diag(ca.DM(w)), J)
             sol = None
             # the push may be more than the rows allow together (measured: generated s27, an
             # anchored chain whose segment-5 tension rows, with its robots' tilt and
@@ -810,11 +969,12 @@ class Planner:
         kw = dict(max_iter=max_iter, deadline=deadline, stall=stall, slow_s=slow_s,
                   diverge=diverge)
         t0 = time.perf_counter()
-        if (method == "fsqp" and screen and FSQP_SCREEN and self.problem.obstacles
-                and self.screenable.any()):
-            out = self._fsqp_screened(x0, p_all, max_iter, deadline)
-        elif method == "fsqp":
-            out = self._fsqp_run(x0, p_all, max_iter, deadline)
+        if method == "fsqp":
+            if screen and FSQP_SCREEN and self.problem.obstacles and self.screenable.any():
+                out = self._fsqp_screened(x0, p_all, max_iter, deadline)
+            else:
+                out = self._fsqp_run(x0, p_all, max_iter, deadline)
+            out = self._fsqp_checked(out, p_all, deadline, max_iter=max_iter)
         elif not (screen and hessian == "objective" and lam is None and self.screenable.any()):
             out = self._ipopt(None, x0, p_all, hessian, lam, **kw)
         else:
@@ -827,6 +987,10 @@ class Planner:
                 "hessian": hessian, "warm_start": lam is not None}
         if "screening" in out:
             info["screening"] = out["screening"]
+        if "criticality" in out:
+            info["criticality"] = out["criticality"]
+        if "resumed" in out:
+            info["resumed"] = out["resumed"]
         plan = self._plan(out["x"], start, goal, T, info)
         plan.x = out["x"]
         plan.lam = out["lam"]
@@ -915,12 +1079,12 @@ class Planner:
         return full
 
     def _fsqp_run(self, x0, p_all, max_iter=None, deadline=None, rows=None,
-                  guard=None) -> dict:
+                  guard=None, tight: bool = False) -> dict:
         """One feasible-SQP run (see FSQP_OPTIONS) from ``x0``, stopped at ``deadline``, on
         the rows ``rows`` of g (None: all; the multipliers returned cover every row, zero for
         those left out).  ``guard``: called with each iterate, stops the run when it returns
         True (status "guard")."""
-        solver = self.fsqp_solver(max_iter, rows)
+        solver = self.fsqp_solver(max_iter, rows, tight)
         cb = self._callback(rows)
         # only the deadline stops it: a trust-region step is short while the radius is, so
         # the objective's slow change is no sign of convergence (the stationary test stopped

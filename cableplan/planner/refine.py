@@ -33,7 +33,6 @@ REFINE_NEIGHBOURS = 1
 #: run does (see nlp.FSQP_SCREEN_KEEP_M): on the finer grids most of their time was the QPs
 #: on every row (generated s8: 1.3 of 2.0 s at 176 instants)
 REFINE_SCREEN = True
-TR_CONVERGED = "Solve_Succeeded (feasible, the step below the feasibility tolerance)"
 
 
 def finish(planner, plan: Plan, start, goal, hover, refine: int, deadline=None) -> Plan:
@@ -127,8 +126,12 @@ def _refined(planner, plan, start, goal, hover, deadline, neighbours: int):
             warm = False
     if fp is None:
         lam2 = map_multipliers(finer, planner, lam) if warm else None
+        # stopped when it diverges, as the ladder's objective-Hessian attempts are (measured:
+        # generated s21, the feasible SQP's plan not projectable onto the finer grid, this
+        # re-solve's constraint violation went from 0.24 to 41 and on for the 56 s left)
         fp = finer.run(x0, start, goal, hover, plan.duration, plan.info["hessian"],
-                       lam=lam2, deadline=deadline, stall=True)
+                       lam=lam2, deadline=deadline, stall=True,
+                       diverge=plan.info["hessian"] == "objective")
     fp.info["refined_warm"] = warm
     return finer, fp
 
@@ -234,12 +237,8 @@ def _tighten_rounds(planner, plan, start, goal, hover, deadline, rounds) -> Plan
                 fp = planner.run(x0, start, goal, hover, plan.duration, "objective",
                                  deadline=deadline, method="fsqp", screen=REFINE_SCREEN,
                                  max_iter=min(FSQP_MAX_ITER, planner.problem.solver["max_iter"]))
-                if (fp.info["status"] == "Trust_Region_Radius_Becomes_Too_Small"
-                        and planner.feasible(fp.x, p)):
-                    # its QP step shrank below the feasibility tolerance (1e-7 m of control
-                    # points) at a feasible point: it cannot move further (measured on s27:
-                    # steps of 1.7e-5 and 1.3e-7 m, then this)
-                    fp.info.update(ipopt_success=True, status=TR_CONVERGED)
+                # (a run stopped by its trust region at a feasible point counts when it is
+                # at a first-order optimum: Planner.criticality, measured on s27: 5e-5)
             else:
                 fp = planner.run(last.x, start, goal, hover, plan.duration,
                                  plan.info["hessian"], lam=last.lam, deadline=deadline,
