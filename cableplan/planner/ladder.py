@@ -115,6 +115,29 @@ class _Ladder:
         score = self._score(plan)
         self.candidates.append((score, plan, f"{strategy} (the guess itself)"))
 
+    def feasible_first(self, strategy, planner, x0):
+        """The feasible SQP from ``x0`` when it meets every row, or does once projected onto
+        them (a detour a few mm inside an obstacle's margin), before any IPOPT attempt from
+        that guess: its iterates stay feasible (see nlp.FSQP_OPTIONS).  For every guess of
+        the ladder, not only the first (measured: generated s21 and s38, anchored chains
+        whose shortcut detour's guess breaks a limit; the taut detour's meets every row, and
+        IPOPT diverged from it in 1-3 iterations).  Not with ``solver.hessian`` other than
+        objective, ``solver.feasible_sqp`` false, or for the free-duration search's first
+        plan, which decides the free NLP's local optimum (from the feasible SQP's,
+        c1_min_time ends at 1.632 s, from IPOPT's at 1.605 s)."""
+        prob = self.problem
+        if (prob.solver["hessian"] != "objective" or not prob.solver["feasible_sqp"]
+                or planner.strict_stationary or self.remaining() <= 0
+                or self.solved is not None):
+            return None
+        p0 = planner.parameters(self.start, self.goal, self.hover, self.T)
+        xf = x0 if planner.feasible(x0, p0) else planner.project_feasible(x0, p0)
+        if xf is None:
+            return None
+        return self.attempt(f"{strategy}{'' if xf is x0 else ', projected'}, feasible SQP",
+                            planner, xf, "objective", method="fsqp",
+                            max_iter=min(FSQP_MAX_ITER, prob.solver["max_iter"]))
+
     def hessian(self, hessian: str) -> str:
         """The Hessian an attempt asking for ``hessian`` gets: limited-memory for the exact
         one once it proved too slow."""
@@ -208,7 +231,10 @@ def primary_guess(planner, start, goal, T, initial=None):
         guide = Guide(prob, start, goal, progress=planner.progress)
         guide.primary = guide.motion("straight")
         if guide.blocked and prob.solver["init"] != "straight":
-            guide.primary = guide.motion("detour") or guide.primary
+            # the shortcut detour, or the taut one when the shortcut's guess breaks a limit
+            # (as the planner's own guide chooses, see Guide.detour)
+            guide.primary = guide.detour(planner.degree, planner.segments, planner.K, T,
+                                         planner.N) or guide.primary
     motion = None
     if initial is not None:
         strategy, C0 = "initial plan", _on_basis(initial, planner, start, goal)
@@ -250,19 +276,8 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
     # attempt then stops as diverged and the exact Hessian takes over from the same guess
     # (every objective-Hessian attempt capped at FIRST_CAP, and never above max_iter)
     cap = min(FIRST_CAP, prob.solver["max_iter"]) if hess_user == "objective" else None
-    # first of all, when the guess meets every row (or does once projected onto them: a
-    # detour a few mm inside an obstacle's margin): the feasible SQP, whose iterates stay
-    # feasible (see nlp.FSQP_OPTIONS)
-    # (not for the free-duration search's first plan, which decides the free NLP's local
-    # optimum: from the feasible SQP's, c1_min_time ends at 1.632 s, from IPOPT's at 1.605 s)
-    if hess_user == "objective" and prob.solver["feasible_sqp"] and \
-            not planner.strict_stationary:
-        p0 = planner.parameters(start, goal, hover, T)
-        xf = x0 if planner.feasible(x0, p0) else planner.project_feasible(x0, p0)
-        if xf is not None:
-            L.attempt(f"{strategy}{'' if xf is x0 else ', projected'}, feasible SQP",
-                      planner, xf, "objective", method="fsqp",
-                      max_iter=min(FSQP_MAX_ITER, prob.solver["max_iter"]))
+    # first of all, when the guess meets every row: the feasible SQP (see feasible_first)
+    L.feasible_first(strategy, planner, x0)
     L.attempt(f"{strategy}, {hess_user} Hessian", planner, x0, hess_user, max_iter=cap)
 
     # 2. the exact Hessian from the same guess
@@ -277,6 +292,8 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
             if det is not None:
                 C, _, how = guide.guess(det, planner.basis, planner.K, T, planner.N)
                 L.note_guess(_motion_strategy(det), planner, C)
+                L.feasible_first(f"{_motion_strategy(det)} ({how})", planner,
+                                 planner._pack(C, T))
                 L.attempt(f"{_motion_strategy(det)} ({how}), {hess_user} Hessian", planner,
                           planner._pack(C, T), hess_user, max_iter=cap)
                 if hess_user == "objective":
@@ -288,10 +305,13 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
                 if det is not None:
                     C, _, how = guide.guess(det, planner.basis, planner.K, T, planner.N)
                     L.note_guess(_motion_strategy(det), planner, C)
+                    L.feasible_first(f"{_motion_strategy(det)} ({how})", planner,
+                                     planner._pack(C, T))
                     L.attempt(f"{_motion_strategy(det)} ({how}), {hess_user} Hessian",
                               planner, planner._pack(C, T), hess_user, max_iter=cap)
             C, _, _ = guide.guess(guide.straight, planner.basis, planner.K, T, planner.N)
             L.note_guess("quasi-static, straight through", planner, C)
+            L.feasible_first("quasi-static, straight through", planner, planner._pack(C, T))
             L.attempt(f"quasi-static, straight through, {hess_user} Hessian", planner,
                       planner._pack(C, T), hess_user, max_iter=cap)
         if L.solved is None and L.remaining() > 0 and prob.obstacles:
@@ -301,6 +321,8 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
             if det is not None:
                 C, _, _ = guide.guess(det, planner.basis, planner.K, T, planner.N)
                 L.note_guess("another detour (seed 1)", planner, C)
+                L.feasible_first("another detour (seed 1, wider margins)", planner,
+                                 planner._pack(C, T))
                 L.attempt("another detour (seed 1, wider margins), exact Hessian", planner,
                           planner._pack(C, T), "exact")
 

@@ -119,7 +119,12 @@ FSQP_CRITICAL_HALVINGS = 10
 #: DAQP's default is 1e-6, so a correction that must bring a row within 1e-7 of its bound can
 #: stall at 1e-6:
 #: measured, generated s27's inner iterations stuck at 1.2e-6 of infeasibility until the
-#: step was rejected).  The resumed run counts only when it ends at a first-order optimum.
+#: step was rejected).  The resumed run replaces the failed one when it ends with a success
+#: that stands (the test of a first run); otherwise its end point, feasible and lower, is
+#: kept as the failed run's (measured: generated s21's taut detour, a success overturned at
+#: 0.876 of the guess's objective, resumed 101 iterations to 0.0016, a success predicting
+#: 0.115 that no step realizes; a first-order optimum alone was required before, and the run
+#: was thrown away).
 #: Measured: s55 jammed at 0.875 of the guess's objective (prediction 0.87), resumed 62
 #: iterations to 0.1116 (7e-4): 60 s at the limit -> 11.7 s; resumed screened, as its first
 #: run, it stopped at 0.116 with 0.034 after 219.  Not the default tolerance: from the guess,
@@ -609,8 +614,9 @@ class Planner:
         A failed run that ends at a point meeting every row, not at a first-order optimum,
         is then resumed (``resume``, see FSQP_RESUME_ITER) within what is left of the run's
         ``max_iter`` (None: ``solver.max_iter``) and ``deadline``; the resumed run replaces it
-        when it ends at one.  Its iterations count either way; ``out['resumed']``: its
-        status, iterations, objective and prediction."""
+        when it ends with a success that stands (as a first run's), else its end point
+        replaces the failed run's when lower.  Its iterations count either way;
+        ``out['resumed']``: its status, iterations, objective and prediction."""
         out = self._fsqp_judged(out, p_all)
         rel = out.get("criticality")
         left = min(FSQP_RESUME_ITER,
@@ -624,7 +630,7 @@ class Planner:
         rel2 = r2.get("criticality")
         resumed = {"status": r2["status"], "iterations": r2["iterations"], "f": r2["f"],
                    "criticality": rel2}
-        if r2["ok"] and rel2 is not None and rel2 <= FSQP_CRITICAL_REL:
+        if r2["ok"]:  # a success that stands, as a first run's (see _fsqp_judged)
             r2.update(iterations=out["iterations"] + r2["iterations"], resumed=resumed,
                       status=f"{r2['status']} (resumed from {out['status']}, objective "
                              f"{out['f']:.4g}, with DAQP's primal tolerance "
@@ -633,6 +639,10 @@ class Planner:
                 r2["screening"] = out["screening"]
             return r2
         out.update(iterations=out["iterations"] + r2["iterations"], resumed=resumed)
+        if r2["f"] < out["f"] and self.feasible(r2["x"], p_all):  # still failed, but lower
+            out.update(x=r2["x"], f=r2["f"], criticality=rel2,
+                       status=f"{out['status']}; resumed to objective {r2['f']:.4g} "
+                              f"({r2['status']})")
         return out
 
     def _fsqp_judged(self, out, p_all) -> dict:
