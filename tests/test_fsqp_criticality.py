@@ -125,3 +125,40 @@ def test_generated_anchored_chain_whose_finer_grid_jams_at_its_optimum():
                                        "separation", "floor")), chk
     S = plan.sample(np.linspace(0, plan.duration, 4000))
     assert S["tension"].min() >= prob.tension_min
+
+
+def test_a_resumed_run_short_of_an_optimum_keeps_its_lower_point(anchored):
+    """A resume cut by the attempt's iteration cap (one iteration left) ends at a point
+    that meets every row with a lower objective, not at an optimum: the failed run keeps
+    that point (before, the resumed run was dropped unless it reached an optimum)."""
+    pl, _, p, x, a = anchored
+    f0 = float(pl.f_fun(x, p))
+    out = pl._fsqp_checked({"x": x.copy(), "ok": False, "f": f0, "iterations": 30,
+                            "status": "jammed (the objective unchanged over 25 iterations)"},
+                           p, max_iter=31)
+    assert out["resumed"]["iterations"] == 1
+    assert not out["ok"] and "resumed to objective" in out["status"], out["status"]
+    assert out["f"] < f0 and out["f"] == pytest.approx(out["resumed"]["f"])
+    assert pl.feasible(out["x"], p)
+    assert float(pl.f_fun(out["x"], p)) == pytest.approx(out["f"])
+    assert out["criticality"] == out["resumed"]["criticality"] > FSQP_CRITICAL_REL
+
+
+def test_the_ladder_gives_any_feasible_guess_to_the_feasible_sqp(anchored):
+    """The ladder's feasible_first: a guess that meets the rows gets a feasible-SQP attempt
+    (recorded as one, its plan checked densely); a point that neither meets them nor can be
+    projected onto them gets none."""
+    from cableplan.planner.ladder import _Ladder
+    pl, (start, goal, hover, T), p, x, a = anchored
+    L = _Ladder(pl, start, goal, hover, T, refine=2)
+    plan = L.feasible_first("a test guess", pl, x)
+    assert plan is not None and L.attempts[-1]["strategy"] == "a test guess, feasible SQP"
+    assert plan.info["method"] == "feasible SQP" and plan.info["success"]
+    # the same optimum as the plain run's (the attempt screens rows and may refine)
+    assert plan.info["objective"] == pytest.approx(a.info["objective"], rel=1e-2)
+    assert all(plan.info["check"][k] == 0.0 for k in ("thrust", "tilt", "tension"))
+    n = len(L.attempts)
+    L.solved = None
+    far = x + 5.0
+    assert not pl.feasible(far, p) and pl.project_feasible(far, p) is None
+    assert L.feasible_first("far away", pl, far) is None and len(L.attempts) == n

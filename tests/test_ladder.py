@@ -243,3 +243,31 @@ def test_fallback_planners_never_wait_for_gcc(tmp_path, monkeypatch):
     while not (more.derivs.library_ready() and finer.derivs.library_ready()):
         assert time.monotonic() - t0 < 300, "background compile did not finish"
         time.sleep(0.5)
+
+
+def test_first_guess_with_given_segments_takes_the_taut_detour_when_the_shortcut_breaks():
+    """Generated suite s38 (class a, n 7, order 12, ``solver.segments: 32`` given, so the
+    planner prepares no guide of its own): the straight motion is blocked, the front end's
+    shortcut detour fitted on the 32 segments asks kilonewtons of a robot, its taut detour
+    meets every limit.  The ladder's first guess is the taut one, as the planner's own guide
+    would choose (Guide.detour); before, the shortcut's guess was used unchecked."""
+    from cableplan.generator import generate_problem
+    from cableplan.planner.guide import violation_score
+    from cableplan.plan import Plan, dense_check
+    from cableplan.planner.ladder import primary_guess
+    d = generate_problem(38, "suite").problem
+    d["solver"] = {**d.get("solver", {}), "compile": False}
+    prob = parse_problem(d)
+    pl = Planner(prob)
+    assert pl.guide is None and pl.segments == 32
+    start, goal, _ = pl._boundaries(None, None)
+    T = prob.duration
+    guide, motion, strategy, C0 = primary_guess(pl, start, goal, T)
+    assert guide.blocked and motion.kind == "detour" and motion.taut, strategy
+    def score(C):
+        plan = Plan(prob, pl.basis, C, T, info={"samples": pl.N})
+        return violation_score(dense_check(plan), prob.tension_min)
+    assert score(C0) == 0.0  # the taut detour's guess: every limit met on the dense grid
+    shortcut = guide.motion("detour")
+    Cs, _, _ = guide.guess(shortcut, pl.basis, pl.K, T, pl.N)
+    assert score(Cs) > 1e3
