@@ -35,7 +35,14 @@ from .nlp import FSQP_MAX_ITER
 
 __all__ = ["solve_cold", "primary_guess", "first_point", "HOMOTOPY"]
 
-FIRST_CAP = 100  # iterations of an objective-Hessian attempt (those that converge: mostly 5-60)
+#: iterations of an objective-Hessian attempt (those that converge: mostly 5-60; generated
+#: s89, a class c chain round a sphere in 1.16x its shortest duration, 206 from the taut
+#: detour on one machine, and 44 from another's front-end path).  An IPOPT run stopped by its
+#: cap cannot be continued: warm or cold from its end point, the objective Hessian diverged
+#: within 8 iterations and the exact one ran to the time limit (s89), so a cap that cuts a
+#: converging run loses it.  Measured with 100: on the suite runs only s38, s89 and s101
+#: reached it, all then at the time limit
+FIRST_CAP = 250
 #: an exact-Hessian attempt whose iterations average more than this (s) is stopped and the
 #: ladder goes on with IPOPT's limited-memory Hessian (n = 12 with four robots: 16 s each)
 SLOW_ITERATION_S = 2.0
