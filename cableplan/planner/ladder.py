@@ -41,7 +41,8 @@ __all__ = ["solve_cold", "primary_guess", "first_point", "HOMOTOPY"]
 #: cap cannot be continued: warm or cold from its end point, the objective Hessian diverged
 #: within 8 iterations and the exact one ran to the time limit (s89), so a cap that cuts a
 #: converging run loses it.  Measured with 100: on the suite runs only s38, s89 and s101
-#: reached it, all then at the time limit
+#: reached it, all then at the time limit.  s89 stays fragile: with interpreted derivatives
+#: (other last digits) its run from the same guess was still short of convergence at 250
 FIRST_CAP = 250
 #: an exact-Hessian attempt whose iterations average more than this (s) is stopped and the
 #: ladder goes on with IPOPT's limited-memory Hessian (n = 12 with four robots: 16 s each)
