@@ -127,9 +127,10 @@ class _Ladder:
         """The feasible SQP from ``x0`` when it meets every row, or does once projected onto
         them (a detour a few mm inside an obstacle's margin), before any IPOPT attempt from
         that guess: its iterates stay feasible (see nlp.FSQP_OPTIONS).  For every guess of
-        the ladder, not only the first (measured: generated s21 and s38, anchored chains
-        whose shortcut detour's guess breaks a limit; the taut detour's meets every row, and
-        IPOPT diverged from it in 1-3 iterations).  Not with ``solver.hessian`` other than
+        the ladder, not only the first (measured: on generated s21 and s38, anchored chains
+        of order 12, the taut detour's guess meets every row and IPOPT diverged from it in
+        1-3 iterations; the feasible SQP from it jams, and both stay at the time limit).
+        Not with ``solver.hessian`` other than
         objective, ``solver.feasible_sqp`` false, or for the free-duration search's first
         plan, which decides the free NLP's local optimum (from the feasible SQP's,
         c1_min_time ends at 1.632 s, from IPOPT's at 1.605 s)."""
