@@ -127,8 +127,9 @@ def _attempt(a: dict) -> dict:
         v = a.get(k)
         if v is not None and not (isinstance(v, float) and not np.isfinite(v)):
             out[k] = v
-    if _finite(a.get("criticality")) is not None:
-        out["criticality"] = _finite(a["criticality"])
+    c = _finite(a.get("criticality"))
+    if c is not None:
+        out["criticality"] = c
     r = a.get("resumed")
     if r:
         out["resumed"] = {"status": str(r["status"]), "iterations": int(r["iterations"]),

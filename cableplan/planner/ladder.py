@@ -130,10 +130,10 @@ class _Ladder:
         the ladder, not only the first (measured: on generated s21 and s38, anchored chains
         of order 12, the taut detour's guess meets every row and IPOPT diverged from it in
         1-3 iterations; the feasible SQP from it jams, and both stay at the time limit).
-        Not with ``solver.hessian`` other than
-        objective, ``solver.feasible_sqp`` false, or for the free-duration search's first
-        plan, which decides the free NLP's local optimum (from the feasible SQP's,
-        c1_min_time ends at 1.632 s, from IPOPT's at 1.605 s)."""
+        Not with ``solver.hessian`` other than objective, ``solver.feasible_sqp`` false, or
+        for the free-duration search's first plan, which decides the free NLP's local
+        optimum (from the feasible SQP's, c1_min_time ends at 1.632 s, from IPOPT's at
+        1.605 s)."""
         prob = self.problem
         if (prob.solver["hessian"] != "objective" or not prob.solver["feasible_sqp"]
                 or planner.strict_stationary or self.remaining() <= 0
@@ -301,28 +301,29 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
             if det is not None:
                 C, _, how = guide.guess(det, planner.basis, planner.K, T, planner.N)
                 L.note_guess(_motion_strategy(det), planner, C)
-                L.feasible_first(f"{_motion_strategy(det)} ({how})", planner,
-                                 planner._pack(C, T))
+                xd = planner._pack(C, T)
+                L.feasible_first(f"{_motion_strategy(det)} ({how})", planner, xd)
                 L.attempt(f"{_motion_strategy(det)} ({how}), {hess_user} Hessian", planner,
-                          planner._pack(C, T), hess_user, max_iter=cap)
+                          xd, hess_user, max_iter=cap)
                 if hess_user == "objective":
                     L.attempt(f"{_motion_strategy(det)} ({how}), exact Hessian", planner,
-                              planner._pack(C, T), "exact")
+                              xd, "exact")
         elif motion.kind == "detour" and guide.straight is not None:
             if not motion.taut and L.solved is None and L.remaining() > 0:
                 det = guide.motion("taut")  # the shortcut path's plan failed: the taut one
                 if det is not None:
                     C, _, how = guide.guess(det, planner.basis, planner.K, T, planner.N)
                     L.note_guess(_motion_strategy(det), planner, C)
-                    L.feasible_first(f"{_motion_strategy(det)} ({how})", planner,
-                                     planner._pack(C, T))
+                    xd = planner._pack(C, T)
+                    L.feasible_first(f"{_motion_strategy(det)} ({how})", planner, xd)
                     L.attempt(f"{_motion_strategy(det)} ({how}), {hess_user} Hessian",
-                              planner, planner._pack(C, T), hess_user, max_iter=cap)
+                              planner, xd, hess_user, max_iter=cap)
             C, _, _ = guide.guess(guide.straight, planner.basis, planner.K, T, planner.N)
             L.note_guess("quasi-static, straight through", planner, C)
-            L.feasible_first("quasi-static, straight through", planner, planner._pack(C, T))
+            xs = planner._pack(C, T)
+            L.feasible_first("quasi-static, straight through", planner, xs)
             L.attempt(f"quasi-static, straight through, {hess_user} Hessian", planner,
-                      planner._pack(C, T), hess_user, max_iter=cap)
+                      xs, hess_user, max_iter=cap)
         if L.solved is None and L.remaining() > 0 and prob.obstacles:
             _homotopy(L, planner, x0, hess_user)
         if L.solved is None and L.remaining() > 0:
@@ -330,10 +331,10 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
             if det is not None:
                 C, _, _ = guide.guess(det, planner.basis, planner.K, T, planner.N)
                 L.note_guess("another detour (seed 1)", planner, C)
-                L.feasible_first("another detour (seed 1, wider margins)", planner,
-                                 planner._pack(C, T))
+                xd = planner._pack(C, T)
+                L.feasible_first("another detour (seed 1, wider margins)", planner, xd)
                 L.attempt("another detour (seed 1, wider margins), exact Hessian", planner,
-                          planner._pack(C, T), "exact")
+                          xd, "exact")
 
     # 4. more instants, from the best point so far
     if L.solved is None and L.remaining() > 0:

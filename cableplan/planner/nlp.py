@@ -995,12 +995,9 @@ class Planner:
                 "method": ("feasible SQP" if method == "fsqp" else
                            "exact-Hessian IPOPT" if hessian == "exact" else "ipopt"),
                 "hessian": hessian, "warm_start": lam is not None}
-        if "screening" in out:
-            info["screening"] = out["screening"]
-        if "criticality" in out:
-            info["criticality"] = out["criticality"]
-        if "resumed" in out:
-            info["resumed"] = out["resumed"]
+        for k in ("screening", "criticality", "resumed"):
+            if k in out:
+                info[k] = out[k]
         plan = self._plan(out["x"], start, goal, T, info)
         plan.x = out["x"]
         plan.lam = out["lam"]
