@@ -21,6 +21,10 @@ __all__ = ["Problem", "load_problem", "parse_problem", "parse_cable", "Obstacle"
 
 #: snap weight when the objective names only a positive time weight (minimum time)
 SNAP_REGULARIZER = 1.0e-3
+#: default weight of the robots' mean squared jerk per (1 m/s^3)^2 (objective.jerk; 0 with
+#: a time weight or a path, whose terms say how the robots move): small beside a unit snap term at a smooth plan, it keeps the optimizer off
+#: plans whose robots swing between the collocation instants (see docs/problem-format.md)
+JERK_WEIGHT = 1.0e-2
 PATH_TYPES = ("circle", "polynomial", "gaussian", "figure8")
 
 
@@ -349,12 +353,13 @@ def parse_problem(data: dict, source: str | None = None) -> Problem:
     obstacles = [_parse_obstacle(o, f"constraints.obstacles[{i}]")
                  for i, o in enumerate(c.get("obstacles") or [])]
     o = data.get("objective") or {}
-    _keys(o, "objective", ("snap", "time", "thrust", "formation"))
+    _keys(o, "objective", ("snap", "time", "thrust", "formation", "jerk"))
     # a time weight without a snap weight means minimum time: the snap term stays only as a
     # small regularizer (see docs/problem-format.md, objective)
     timed = _num(o.get("time", 0.0), "objective.time", lo=0.0) > 0
     defaults = (("snap", SNAP_REGULARIZER if timed and "snap" not in o else 1.0),
-                ("time", 0.0), ("thrust", 0.0), ("formation", 0.0))
+                ("time", 0.0), ("thrust", 0.0), ("formation", 0.0),
+                ("jerk", 0.0 if timed or path is not None else JERK_WEIGHT))
     objective = {k: _num(o.get(k, d), f"objective.{k}", lo=0.0) for k, d in defaults}
     s = data.get("solver") or {}
     _keys(s, "solver", ("segments", "degree", "samples", "max_iter", "init", "dense_factor",

@@ -189,6 +189,9 @@ def test_floor_binds():
                  "waypoints": [{"t": 2.0, "point": 3, "position": [0.9, 0.2, 0.5]}]}
     d["constraints"]["robot_separation_min"] = 0.05
     d["constraints"]["floor"] = None
+    # snap alone (with the default jerk term the robots' swing below the ground costs more
+    # than the pinned point's detour)
+    d.setdefault("objective", {})["jerk"] = 0.0
 
     def lowest(plan):
         return _dense(plan)["p"][..., 2].min()

@@ -73,7 +73,8 @@ def test_a_second_planner_loads_the_function_and_builds_the_same_nlp(cache):
     p = _problem()
     first = Planner(p)
     assert first.instant_source == "built"
-    assert len(list(cache.glob("instant_*.casadi"))) == 1
+    assert len(list(cache.glob("instant_*[0-9a-f].casadi"))) == 1
+    assert len(list(cache.glob("instant_*_jerk.casadi"))) == 1
     instant._MEMORY.clear()
     second = Planner(p)
     assert second.instant_source == "disk"
@@ -114,7 +115,7 @@ def test_numbers_share_the_entry_and_the_entry_is_their_function(cache, mass, st
     assert instant.instant_key(p, fams) == key
     cached = instant.instant_function(p, fams)
     assert cached.source == "memory"
-    fresh, counts = instant.build(p, fams)
+    fresh, counts, _ = instant.build(p, fams)
     assert cached.counts == counts
     _same_function(cached.function, fresh, np.random.default_rng(0))
     pl = Planner(p)
@@ -177,7 +178,7 @@ def test_a_change_of_structure_never_hits_another_entry(cache, edit):
     instant.instant_function(base, _families(base))
     got = instant.instant_function(p, _families(p))
     assert got.source == "built"
-    fresh, counts = instant.build(p, _families(p))
+    fresh, counts, _ = instant.build(p, _families(p))
     assert got.counts == counts
     _same_function(got.function, fresh, np.random.default_rng(1))
 

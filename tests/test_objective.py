@@ -13,7 +13,8 @@ import yaml
 from cableplan import ProblemError
 from cableplan.generator import generate_problem
 from cableplan.planner.nlp import FORMATION_LENGTH, Planner
-from cableplan.problem import SNAP_REGULARIZER, load_problem, parse_problem
+from cableplan.planner.objective import JERK_REF
+from cableplan.problem import JERK_WEIGHT, SNAP_REGULARIZER, load_problem, parse_problem
 
 PROBLEMS = Path(__file__).resolve().parents[1] / "problems"
 
@@ -27,8 +28,11 @@ def _c1(objective=None, **solver):
 
 
 @pytest.mark.parametrize("objective,expect", [
-    (None, {"snap": 1.0, "time": 0.0, "thrust": 0.0, "formation": 0.0}),
-    ({"time": 1.0}, {"snap": SNAP_REGULARIZER, "time": 1.0, "formation": 0.0}),
+    (None, {"snap": 1.0, "time": 0.0, "thrust": 0.0, "formation": 0.0,
+            "jerk": JERK_WEIGHT}),
+    ({"time": 1.0}, {"snap": SNAP_REGULARIZER, "time": 1.0, "formation": 0.0, "jerk": 0.0}),
+    ({"time": 1.0, "jerk": 0.5}, {"jerk": 0.5}),
+    ({"jerk": 0.0}, {"snap": 1.0, "jerk": 0.0}),
     ({"time": 0.0}, {"snap": 1.0, "time": 0.0}),
     ({"time": 2.0, "snap": 0.5}, {"snap": 0.5, "time": 2.0}),
     ({"formation": 3.0}, {"snap": 1.0, "formation": 3.0}),
@@ -39,7 +43,13 @@ def test_objective_defaults(objective, expect):
         assert got[k] == v, (k, got)
 
 
+def test_jerk_is_off_by_default_with_a_path():
+    d = yaml.safe_load((PROBLEMS / "a1_circle.yaml").read_text())
+    assert parse_problem(d).objective["jerk"] == 0.0
+
+
 @pytest.mark.parametrize("bad", [{"formation": -1}, {"formation": "a"}, {"time": -0.1},
+                                 {"jerk": -1},
                                  {"shape": 1}])
 def test_bad_objective_names_the_key(bad):
     with pytest.raises(ProblemError) as e:
@@ -56,7 +66,7 @@ def test_formation_term_is_the_documented_sum_and_its_hessian_is_gauss_newton():
     """f - f_base equals w/N sum_k sum_i |r_i - r_1 - ref_i(t_k)|^2 / L^2 computed from the
     plan's own full state (flatness map evaluated numerically) and rest states; the
     objective-Hessian solver's Hessian is the exact snap part plus 2 w/N J^T J."""
-    prob = parse_problem(_c1({"formation": 2.0}))
+    prob = parse_problem(_c1({"formation": 2.0, "jerk": 0.0}))
     pl = Planner(prob)
     plan = pl.solve()
     assert plan.success
@@ -86,6 +96,44 @@ def test_formation_term_is_the_documented_sum_and_its_hessian_is_gauss_newton():
     H_ref = np.array(ca.Function("h", [X, P], [H_ref])(x, p))
     H = np.array(ca.Function("h", [X, P], [pl.objective_hessian()])(x, p))
     assert np.abs(H - H_ref).max() <= 1e-9 * np.abs(H_ref).max()
+
+
+def test_jerk_term_is_the_documented_sum_and_its_hessian_is_gauss_newton():
+    """With formation off, f - f_base equals w/(N J_ref^2) sum_k sum_r |j_r(t_k)|^2, the
+    robots' jerks taken from the plan's own full state (the flatness map evaluated
+    numerically, not the NLP's jets); the objective-Hessian solver's Hessian is the exact
+    snap part plus 2 w/(N J_ref^2) J^T J.  On the paper's class b cable, whose robots are not
+    flat outputs (their jerks go through the chain's inverse)."""
+    d = yaml.safe_load((PROBLEMS / "b_paper.yaml").read_text())
+    d["objective"] = {"jerk": 0.3}
+    d.setdefault("solver", {})["compile"] = False
+    prob = parse_problem(d)
+    assert all(r.point not in prob.flatmap.outputs for r in prob.system.robots)
+    pl = Planner(prob)
+    plan = pl.solve()
+    assert plan.success
+    x = pl._pack(plan.coeffs, plan.duration)
+    start, goal, hover = pl._boundaries(None, None)
+    p = pl.parameters(start, goal, hover, plan.duration)
+    X, P = pl.nlp["x"], pl.nlp["p"]
+    term = float(ca.Function("d", [X, P], [pl.nlp["f"] - pl._f_base])(x, p))
+    S = plan.sample(pl.tau * plan.duration)
+    cost = sum(np.sum(S["jerk"][:, r.point - 1] ** 2) for r in prob.system.robots)
+    cost *= 0.3 / pl.N / JERK_REF ** 2
+    assert cost > 0
+    assert term == pytest.approx(cost, rel=1e-9)
+
+    J = ca.jacobian(ca.sqrt(pl._jerk_weight) * ca.vec(
+        pl.inst_jerk.map(pl.N)(*[a for a in _instant_args(pl)])), X)
+    H_ref = ca.hessian(pl._f_base, X)[0] + 2 * ca.mtimes(J.T, J)
+    H_ref = np.array(ca.Function("h", [X, P], [H_ref])(x, p))
+    H = np.array(ca.Function("h", [X, P], [pl.objective_hessian()])(x, p))
+    assert np.abs(H - H_ref).max() <= 1e-9 * np.abs(H_ref).max()
+
+
+def _instant_args(pl):
+    Ytau, _, _, s, yawp, TP, _ = pl._deriv_args
+    return Ytau, ca.repmat(s, 1, pl.N), ca.repmat(yawp, 1, pl.N), ca.repmat(TP, 1, pl.N)
 
 
 def _separations(plan):

@@ -227,6 +227,7 @@ def _lagrangian_hessian_ad(pl):
 @pytest.mark.parametrize("which,weights,compiled", [
     ("c1_rest_to_rest", {}, True),
     ("c1_rest_to_rest", {"formation": 2.0, "thrust": 0.5}, False),
+    ("b_paper", {"jerk": 3.0}, False),  # robots not outputs: the jerk through the chain
     ("a1_circle", {"thrust": 1.0}, False),
 ])
 def test_exact_hessian_matches_casadi_ad(which, weights, compiled, monkeypatch):
@@ -290,12 +291,12 @@ def test_exact_hessian_solver_uses_the_compiled_library_once_cached(monkeypatch)
     assert s is pl2.solver("exact")
 
 
-@pytest.mark.parametrize("weights", [{}, {"formation": 2.0}])
+@pytest.mark.parametrize("weights", [{}, {"formation": 2.0}, {"jerk": 3.0}])
 def test_free_duration_exact_hessian_matches_casadi_ad(weights, monkeypatch):
     """The free-duration NLP's hess_lag (s = 1/T a variable: the per-instant Hessian in the
     instant's Taylor coefficients and s, cableplan.planner.hessian_free) equals CasADi's
     Hessian of that NLP's Lagrangian in (x, s), interpreted (and compiled, without the
-    formation term), the row and column of s included; with a thrust term (its weight
+    formation and jerk terms), the row and column of s included; with a thrust term (its weight
     depends on s) there is none."""
     d = copy.deepcopy(_raw("c1_min_time"))
     d.setdefault("objective", {}).update(weights)

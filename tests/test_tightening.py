@@ -152,6 +152,8 @@ def test_a_tension_dip_between_instants_is_fixed_by_tightening_the_row():
 
     d = copy.deepcopy(generate_problem(79, "suite").problem)
     d.setdefault("solver", {})["compile"] = False
+    # without the robots' jerk term (with it, the default, this plan does not dip)
+    d.setdefault("objective", {})["jerk"] = 0.0
     pl = Planner(parse_problem(d))
     start, goal, hover, T, x0, _ = first_point(pl)
     p = pl.parameters(start, goal, hover, T)

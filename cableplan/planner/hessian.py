@@ -2,7 +2,8 @@
 
 The rows at collocation instant k are ``g_k(y_k)`` with ``y_k = D_k x + c_k`` linear in the
 decision variables ``x`` (B-spline basis rows), and so are the objective's nonlinear terms
-(formation: the robots' relative positions; thrust: the robots' thrusts).  The rest of the
+(formation: the robots' relative positions; thrust: the robots' thrusts; jerk: the robots'
+jerks).  The rest of the
 objective (snap, time, path) is quadratic in ``x``.  So the Hessian of the Lagrangian
 ``lam_f f + lam_g^T g`` is
 
@@ -51,11 +52,13 @@ class ExactHessian:
         self.ny = ny
         self.formation = planner._form_resid is not None
         self.thrust = planner.problem.objective["thrust"] > 0
+        self.jerk = planner._jerk_weight is not None
         nrel = inst.size1_out(2)
         nR = inst.size1_out(1)
         self._sizes = (ny, inst.size1_in(2), inst.size1_in(3), inst.size1_out(0), nrel, nR)
         key = (f"{inst.serialize()}|formation={self.formation}|thrust={self.thrust}|"
-               f"{_SOURCE_DIGEST}")
+               + (f"jerk={planner.inst_jerk.serialize()}|" if self.jerk else "")
+               + _SOURCE_DIGEST)
         self.key = key
         self.name = f"cp_h_{hashlib.sha1(key.encode()).hexdigest()[:10]}"
         self._functions = {}  # compiled? -> hess_lag Function
@@ -70,8 +73,8 @@ class ExactHessian:
 
     # -- the per-instant Hessian -------------------------------------------------------------
     def _instant(self) -> ca.Function:
-        """(y, s, yaw, theta, lam, a, b, ref, hover) -> d2/dy2 [lam^T g + a |rel - ref|^2 +
-        b |thrust - hover|^2] at one instant (ny x ny, symmetric)."""
+        """(y, s, yaw, theta, lam, a, b, ref, hover, c) -> d2/dy2 [lam^T g + a |rel - ref|^2 +
+        b |thrust - hover|^2 + c |jerk|^2] at one instant (ny x ny, symmetric)."""
         if self._fn is None:
             self._fn = self._build_instant()
         return self._fn
@@ -83,14 +86,17 @@ class ExactHessian:
         lam = ca.SX.sym("lam", m)
         a, b = ca.SX.sym("a"), ca.SX.sym("b")
         ref, hover = ca.SX.sym("ref", nrel), ca.SX.sym("hover", nR)
+        c = ca.SX.sym("c")
         g, thrust, rel = self.pl.inst(y, s, yaw, th)
         phi = ca.dot(lam, g)
         if self.formation:
             phi += a * ca.sumsqr(rel - ref)
         if self.thrust:
             phi += b * ca.sumsqr(thrust - hover)
+        if self.jerk:
+            phi += c * ca.sumsqr(self.pl.inst_jerk(y, s, yaw, th))
         H = ca.hessian(phi, y)[0]
-        return ca.Function(self.name, [y, s, yaw, th, lam, a, b, ref, hover], [H])
+        return ca.Function(self.name, [y, s, yaw, th, lam, a, b, ref, hover, c], [H])
 
     def _load(self, start: bool):
         """The compiled library when cached; with ``start``, a background compile of it when
@@ -162,10 +168,11 @@ class ExactHessian:
         w = pl.problem.objective
         a = lam_f * (pl._form_weight / FORMATION_LENGTH ** 2 if self.formation else 0.0)
         b = lam_f * (w["thrust"] / (s * N) if self.thrust else 0.0)
+        c = lam_f * (pl._jerk_weight if self.jerk else 0.0)
         ref = pl.form_ref if self.formation else ca.MX(self._sizes[4], N)
         Hs = hk.map(N)(Ytau, ca.repmat(s, 1, N), ca.repmat(yawp, 1, N), ca.repmat(TP, 1, N),
                        LAM, ca.repmat(a, 1, N), ca.repmat(b, 1, N), ref,
-                       ca.repmat(pl.hover, 1, N))  # (ny, ny N)
+                       ca.repmat(pl.hover, 1, N), ca.repmat(c, 1, N))  # (ny, ny N)
         JY = taylor_jacobian(Ytau, X, P)
         blocks = ca.diagcat(*ca.horzsplit(Hs, ny))
         H = ca.mtimes([JY.T, blocks, JY])

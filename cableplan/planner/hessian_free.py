@@ -47,13 +47,15 @@ class FreeDurationHessian:
         self.ny = inst.size1_in(0)
         self.formation = planner._form_resid is not None
         self.thrust = planner.problem.objective["thrust"] > 0
+        self.jerk = planner._jerk_weight is not None
         self._sizes = (self.ny, inst.size1_in(2), inst.size1_in(3), inst.size1_out(0),
                        inst.size1_out(2))
         # the library's key: the per-instant function and the code that differentiates it
         # (not this file's whole source: a comment edited elsewhere here would make every
         # cached library miss)
         code = inspect.getsource(FreeDurationHessian._build_instant)
-        self.key = f"{inst.serialize()}|formation={self.formation}|{code}"
+        self.key = (f"{inst.serialize()}|formation={self.formation}|"
+                    + (f"jerk={planner.inst_jerk.serialize()}|" if self.jerk else "") + code)
         self.name = f"cp_hf_{hashlib.sha1(self.key.encode()).hexdigest()[:10]}"
         self._fn = None
         self._lib_fn = None
@@ -61,20 +63,23 @@ class FreeDurationHessian:
         self._functions = {}
 
     def _build_instant(self) -> ca.Function:
-        """(y, s, yaw, theta, lam, a, ref) -> d2/d(y, s)2 [lam^T g + a |rel - ref|^2] at one
-        instant ((ny + 1) x (ny + 1), symmetric; s last)."""
+        """(y, s, yaw, theta, lam, a, ref, c) -> d2/d(y, s)2 [lam^T g + a |rel - ref|^2 +
+        c |jerk|^2] at one instant ((ny + 1) x (ny + 1), symmetric; s last)."""
         ny, nyaw, nth, m, nrel = self._sizes
         y, s = ca.SX.sym("y", ny), ca.SX.sym("s")
         yaw, th = ca.SX.sym("yaw", nyaw), ca.SX.sym("theta", nth)
         lam = ca.SX.sym("lam", m)
         a = ca.SX.sym("a")
         ref = ca.SX.sym("ref", nrel)
+        c = ca.SX.sym("c")
         g, _, rel = self.pl.inst(y, s, yaw, th)
         phi = ca.dot(lam, g)
         if self.formation:
             phi += a * ca.sumsqr(rel - ref)
+        if self.jerk:
+            phi += c * ca.sumsqr(self.pl.inst_jerk(y, s, yaw, th))
         H = ca.hessian(phi, ca.vertcat(y, s))[0]
-        return ca.Function(self.name, [y, s, yaw, th, lam, a, ref], [H])
+        return ca.Function(self.name, [y, s, yaw, th, lam, a, ref, c], [H])
 
     def instant(self) -> ca.Function:
         """The per-instant Hessian (built once)."""
@@ -143,8 +148,10 @@ class FreeDurationHessian:
         lam_g = ca.MX.sym("lam_g", pl.nlp["g"].sparsity())
         LAM = ca.reshape(lam_g[:m * N], m, N)
         a = lam_f * (pl._form_weight / FORMATION_LENGTH ** 2 if self.formation else 0.0)
+        c = lam_f * (pl._jerk_weight if self.jerk else 0.0)
         Hs = hk.map(N)(Yt, ca.repmat(se, 1, N), ca.repmat(yw, 1, N), ca.repmat(th, 1, N),
-                       LAM, ca.repmat(a, 1, N), rf)  # (ny + 1, (ny + 1) N)
+                       LAM, ca.repmat(a, 1, N), rf, ca.repmat(c, 1, N))
+        # (ny + 1, (ny + 1) N)
         from .nlp import _sparse_dm
         JY = sp.csr_matrix(np.asarray(ca.densify(taylor_jacobian(Ytau, X, P))))  # (ny N, nx)
         # Z: per instant, its ny rows of JY (no s column), then the row of s

@@ -48,11 +48,15 @@ _MEMORY: dict = {}
 
 class InstantFunction:
     """``function``: (ytau, s, yaw, theta) -> (rows, thrust, robots' positions relative to
-    the first); ``counts``: rows per family (families in the planner's order);
-    ``key``: the cache key; ``source``: "built", "memory" or "disk"."""
+    the first); ``jerk``: (ytau, s, yaw, theta) -> the robots' jerks (m/s^3, stacked), for
+    the objective's jerk term (a Function of its own, so that ``function``, whose
+    serialization keys the compiled libraries, is the same with or without it);
+    ``counts``: rows per family (families in the planner's order); ``key``: the cache key;
+    ``source``: "built", "memory" or "disk"."""
 
-    def __init__(self, function, counts, key, source):
+    def __init__(self, function, counts, key, source, jerk=None):
         self.function = function
+        self.jerk = jerk
         self.counts = list(counts)
         self.key = key
         self.source = source
@@ -88,7 +92,8 @@ def _path(key: str) -> Path:
 
 
 def build(problem, families):
-    """The Function and the rows per family, from the flatness map on CasADi jets."""
+    """The Function, the rows per family and the robots' jerk Function, from the flatness
+    map on CasADi jets."""
     fm = problem.flatmap
     K = fm.order
     outputs = list(fm.outputs)
@@ -120,43 +125,50 @@ def build(problem, families):
     rel = ca.vertcat(*[J["P"][r.point].c[0] - J["P"][r0].c[0]
                        for r in robots[1:]]) if nR > 1 else ca.SX(0, 1)
     f = ca.Function("instant", [ytau, s_sym, yaw0, theta], [ca.vertcat(*rows), thrust, rel])
-    return f, counts
+    # the robots' jerks: the jets' third Taylor coefficients (c_k = x^(k) / k!) times 3!
+    jerk = ca.vertcat(*[6 * J["P"][r.point].c[3] for r in robots])
+    fj = ca.Function("instant_jerk", [ytau, s_sym, yaw0, theta], [jerk])
+    return f, counts, fj
 
 
 def instant_function(problem, families) -> InstantFunction:
     """The per-instant Function of ``problem`` (memory, then disk, then built)."""
     key = instant_key(problem, families)
     if key in _MEMORY:
-        f, counts = _MEMORY[key]
-        return InstantFunction(f, counts, key, "memory")
+        f, counts, fj = _MEMORY[key]
+        return InstantFunction(f, counts, key, "memory", fj)
     path = _path(key)
-    if _disk_enabled() and path.is_file():
+    jpath = path.with_name(path.stem + "_jerk.casadi")
+    if _disk_enabled() and path.is_file() and jpath.is_file():
         try:
             text = path.read_text()
             head, _, body = text.partition("\n")
             counts = [int(x) for x in head.split()[1:]]
             f = ca.Function.deserialize(body)
-            if head.split()[0] != "counts" or f.n_in() != 4 or f.size1_out(0) != sum(counts):
+            fj = ca.Function.deserialize(jpath.read_text())
+            if (head.split()[0] != "counts" or f.n_in() != 4 or f.size1_out(0) != sum(counts)
+                    or fj.n_in() != 4 or fj.size1_out(0) != 3 * len(problem.system.robots)):
                 raise ValueError("not an instant function of this layout")
-            _MEMORY[key] = (f, counts)
-            return InstantFunction(f, counts, key, "disk")
+            _MEMORY[key] = (f, counts, fj)
+            return InstantFunction(f, counts, key, "disk", fj)
         except Exception as exc:  # damaged, truncated, another CasADi: rebuild it
             log.warning("planner: the cached instant function %s is unusable (%s); rebuilding",
                         path, exc)
-    f, counts = build(problem, families)
-    _MEMORY[key] = (f, counts)
+    f, counts, fj = build(problem, families)
+    _MEMORY[key] = (f, counts, fj)
     if _disk_enabled():
-        _store(path, f, counts)
-    return InstantFunction(f, counts, key, "built")
+        _store(path, "counts " + " ".join(str(c) for c in counts) + "\n" + f.serialize())
+        _store(jpath, fj.serialize())
+    return InstantFunction(f, counts, key, "built", fj)
 
 
-def _store(path: Path, f, counts):
+def _store(path: Path, text: str):
     """Atomic write (temporary file + rename); an unwritable cache only costs the next run
     the build."""
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-        tmp.write_text("counts " + " ".join(str(c) for c in counts) + "\n" + f.serialize())
+        tmp.write_text(text)
         os.replace(tmp, path)
     except OSError as exc:
         log.debug("planner: instant function not cached (%s)", exc)

@@ -33,7 +33,7 @@ from .constraints import FAMILIES
 from .derivatives import ConstraintDerivatives
 from .initial_guess import ruckig_guess, straight_guess, toppra_guess
 from .instant import instant_function
-from .objective import FORMATION_LENGTH
+from .objective import FORMATION_LENGTH, JERK_REF
 from .paths import path_displacement
 
 __all__ = ["Planner", "solve", "resolve_segments"]
@@ -87,8 +87,11 @@ FSQP_OPTIONS = {"qpsol": "daqp", "qpsol_options": {"error_on_fail": False},
 #: the optimum it reached in 24 at 1e-6
 FSQP_OPTIM_TOL = 1e-6
 #: iterations of a feasible-SQP solve (measured from the guess on the generated problems:
-#: mostly 1-60, up to 110)
-FSQP_MAX_ITER = 150
+#: mostly 1-60, up to 110; generated s21, an anchored chain of order 12 round a sphere, 348
+#: with the jam's resume: its run stopped at 150 had a feasible, not optimal, point and the
+#: ladder's later IPOPT attempts from the guess failed).  Its iterates all meet the rows, so
+#: a long run costs time only; FSQP_SHARE of the time left bounds it
+FSQP_MAX_ITER = 400
 #: a feasible-SQP run's end is judged by the QP model of the whole NLP at its point
 #: (Planner.criticality: the objective's decrease that the QP on every row, linearized there,
 #: predicts within a box of FSQP_CRITICAL_BOX_M, relative to the objective; zero exactly at a
@@ -310,6 +313,7 @@ class Planner:
             self.row_family += [c.family] * count
         self.theta = np.concatenate(theta_vals)
         self.inst = inst.function
+        self.inst_jerk = inst.jerk
         self.inst_map = self.inst.map(N)
         self.m = self.inst.size1_out(0)
 
@@ -376,12 +380,21 @@ class Planner:
         # its Hessian in the objective-Hessian solvers is the Gauss-Newton one
         self.form_ref = ca.MX.sym("form_ref", REL.size1(), N)
         self._form_resid = None
-        self._f_base = f  # the objective without the formation term
+        self._f_base = f  # the objective without the formation and jerk terms
         self._f_quad = f_quad
         if w["formation"] > 0 and nR > 1:
             self._form_resid = ca.vec(REL - self.form_ref) / FORMATION_LENGTH
             self._form_weight = w["formation"] / N
             f += self._form_weight * ca.sumsqr(self._form_resid)
+
+        # jerk: the robots' mean squared jerk over the instants, per JERK_REF^2; its
+        # Hessian in the objective-Hessian solvers is the Gauss-Newton one, as formation's
+        self._jerk_weight = None
+        if w["jerk"] > 0:
+            JK = self.inst_jerk.map(N)(Ytau, ca.repmat(s, 1, N), ca.repmat(yawp, 1, N),
+                                       ca.repmat(TP, 1, N))
+            self._jerk_weight = w["jerk"] / (N * JERK_REF ** 2)
+            f += self._jerk_weight * ca.sumsqr(JK)
 
         # waypoints (fixed duration): p_q(t_w) = position
         gw = []
@@ -1135,15 +1148,19 @@ class Planner:
         that converges with every left-out row more than SCREEN_ADD_M inside its bound is a
         solution of the whole NLP (those rows' multipliers are zero).  At most
         FSQP_SCREEN_ROUNDS screened runs, then one with every row; each run meets every row
-        at its end.  ``x0`` must meet every row.  (Only for problems with obstacles, see
+        at its end; ``max_iter`` bounds the iterations of all the runs together.  ``x0`` must meet every row.  (Only for problems with obstacles, see
         :meth:`run`.)"""
         keep = ~self.screenable | (self._margins(x0, p_all) < FSQP_SCREEN_KEEP_M)
         x, iters, rounds, out = np.asarray(x0, float), 0, [], None
+        budget = int(max_iter or self.problem.solver["max_iter"])  # over all the runs
         for r in range(FSQP_SCREEN_ROUNDS + 1):
+            if out is not None and iters >= budget:  # another run was due: not converged
+                out.update(ok=False, status="Maximum_Iterations_Exceeded")
+                break
             full = bool(keep.all()) or r == FSQP_SCREEN_ROUNDS
             rows = None if full else np.flatnonzero(keep)
             guard = None if full else _ScreenGuard(self, p_all, ~keep, x)
-            out = self._fsqp_run(x, p_all, max_iter, deadline, rows, guard)
+            out = self._fsqp_run(x, p_all, budget - iters, deadline, rows, guard)
             iters += out["iterations"]
             rounds.append({"rows": int(keep.sum()), "iterations": out["iterations"],
                            "status": out["status"]})

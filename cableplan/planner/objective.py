@@ -1,13 +1,18 @@
-"""The objective's formation term: its reference and the Gauss-Newton Hessian of the
-objective-Hessian solvers (the terms themselves are built in :meth:`Planner._build`)."""
+"""The objective's formation and jerk terms: the formation's reference and the Gauss-Newton
+Hessian of the objective-Hessian solvers (the terms themselves are built in
+:meth:`Planner._build`)."""
 from __future__ import annotations
 
 import casadi as ca
 import numpy as np
 
-__all__ = ["objective_hessian", "formation_ref", "taylor_jacobian", "FORMATION_LENGTH"]
+__all__ = ["objective_hessian", "formation_ref", "taylor_jacobian", "FORMATION_LENGTH",
+           "JERK_REF"]
 
 FORMATION_LENGTH = 0.05  # m: a formation deviation of this size costs objective.formation
+#: m/s^3: the robots' jerk of this size (root mean square over the instants, summed over the
+#: robots) costs objective.jerk
+JERK_REF = 1.0
 
 
 def taylor_jacobian(Ytau, X, P) -> ca.DM:
@@ -19,27 +24,34 @@ def taylor_jacobian(Ytau, X, P) -> ca.DM:
 
 def objective_hessian(planner):
     """The objective's Hessian in X: exact for the snap/time/thrust/path terms, Gauss-Newton
-    for the formation term (no second derivatives of the flatness chain)."""
+    for the formation and jerk terms (no second derivatives of the flatness chain)."""
     X = planner.nlp["x"]
-    if planner._form_resid is None:
+    gn = []  # (per-instant residual Function of (y, s, yaw, theta), weight of its |.|^2)
+    if planner._form_resid is not None:
+        gn.append((lambda *a: planner.inst(*a)[2],
+                   planner._form_weight / FORMATION_LENGTH ** 2))
+    if planner._jerk_weight is not None:
+        gn.append((planner.inst_jerk, planner._jerk_weight))
+    if not gn:
         return ca.hessian(planner.nlp["f"], X)[0]
-    f0 = planner._f_base
-    # J^T J instant by instant: rel_k depends on X only through the instant's Taylor
-    # coefficients y_k = JY_k X (JY constant), so J^T J = sum_k JY_k^T (A_k^T A_k) JY_k
-    # with A_k = d rel / d y at instant k (a small SX Jacobian, mapped over the instants)
+    # J^T J instant by instant: a residual r_k depends on X only through the instant's
+    # Taylor coefficients y_k = JY_k X (JY constant), so J^T J = sum_k JY_k^T (A_k^T A_k)
+    # JY_k with A_k = d r / d y at instant k (a small SX Jacobian, mapped over the instants)
     ytau = ca.SX.sym("y", planner.inst.size1_in(0))
     ss, yw = ca.SX.sym("s"), ca.SX.sym("yaw", planner.inst.size1_in(2))
     th = ca.SX.sym("theta", planner.inst.size1_in(3))
-    A = ca.jacobian(planner.inst(ytau, ss, yw, th)[2], ytau)
-    AtA = ca.Function("AtA", [ytau, ss, yw, th], [ca.mtimes(A.T, A)]).map(planner.N)
+    AtA = 0
+    for fun, weight in gn:
+        A = ca.jacobian(fun(ytau, ss, yw, th), ytau)
+        AtA = AtA + 2 * weight * ca.mtimes(A.T, A)
+    AtA = ca.Function("AtA", [ytau, ss, yw, th], [AtA]).map(planner.N)
     Ytau, _, _, s, yawp, TP, _ = planner._deriv_args
     M = AtA(Ytau, ca.repmat(s, 1, planner.N), ca.repmat(yawp, 1, planner.N),
             ca.repmat(TP, 1, planner.N))  # (ny, ny N)
     ny = ytau.numel()
     JY = taylor_jacobian(Ytau, X, planner.nlp["p"])
     blocks = ca.diagcat(*ca.horzsplit(M, ny))
-    H_gn = ca.mtimes([JY.T, blocks, JY]) / FORMATION_LENGTH ** 2
-    return ca.hessian(f0, X)[0] + 2 * planner._form_weight * H_gn
+    return ca.hessian(planner._f_base, X)[0] + ca.mtimes([JY.T, blocks, JY])
 
 
 def formation_ref(planner, start, goal) -> np.ndarray:
