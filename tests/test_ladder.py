@@ -271,3 +271,33 @@ def test_first_guess_with_given_segments_takes_the_taut_detour_when_the_shortcut
     shortcut = guide.motion("detour")
     Cs, _, _ = guide.guess(shortcut, pl.basis, pl.K, T, pl.N)
     assert score(Cs) > 1e3
+
+
+@pytest.mark.slow
+def test_the_jerk_term_lets_an_order_12_chain_converge_without_swinging_between_instants():
+    """Generated suite s38 (anchored, n 7, robots on 4 and 7, order 12, a sphere on the way):
+    with snap alone, the feasible SQP from the taut detour met every row at the 80 instants
+    but tilted cf2 96 deg midway between two of them (limit 30.1 deg), jammed, and no attempt
+    converged in 60 s.  With the default jerk term the same run converges to a first-order
+    optimum (its criticality near zero) whose plan passes the dense check on a grid 37x finer
+    than the instants, its snap below the guess's."""
+    from cableplan.generator import generate_problem
+    from cableplan.plan import dense_check
+    from cableplan.planner.ladder import first_point
+    from cableplan.planner.nlp import FSQP_MAX_ITER
+    d = copy.deepcopy(generate_problem(38, "suite").problem)
+    d["solver"] = {**d.get("solver", {}), "compile": False}
+    prob = parse_problem(d)
+    assert prob.objective["jerk"] > 0 and prob.flatmap.order == 12
+    pl = Planner(prob)
+    start, goal, hover, T, x0, strategy = first_point(pl)
+    assert "taut" in strategy
+    plan = pl.run(x0, start, goal, hover, T, "objective", method="fsqp",
+                  max_iter=FSQP_MAX_ITER)
+    assert plan.info["ipopt_success"], plan.info["status"]
+    assert plan.info["criticality"] < 1e-2
+    chk = dense_check(plan, samples=3000)
+    assert all(chk[f] == 0.0 for f in ("thrust", "tilt", "tension", "collision",
+                                        "separation", "floor", "body_rate")), chk
+    p = pl._params(start, goal, T)
+    assert float(pl.snap_fun(plan.x, p)) < float(pl.snap_fun(x0, p))

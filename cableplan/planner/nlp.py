@@ -1,10 +1,11 @@
 """The planning NLP: B-spline flat outputs, the flatness map at collocation instants, IPOPT.
 
 Reads top to bottom as CasADi's examples do: decision variables (free control points, and the
-inverse duration when it is free), objective (snap, time, thrust, path tracking), dynamics (the
-flatness map: one CasADi Function per instant, mapped over the instants), path constraints (one
-family per module in :mod:`cableplan.planner.constraints`), boundary conditions (rest at start
-and goal: the first and last ``order + 1`` control points coincide), initial guess, solve.
+inverse duration when it is free), objective (snap, time, thrust, formation, the robots' jerk,
+path tracking), dynamics (the flatness map: one CasADi Function per instant, mapped over the
+instants), path constraints (one family per module in :mod:`cableplan.planner.constraints`),
+boundary conditions (rest at start and goal: the first and last ``order + 1`` control points
+coincide), initial guess, solve.
 
 The NLP is built once; :meth:`Planner.solve` can be called again with a new start/goal (they
 are NLP parameters) and warm-starts from the previous solution.
@@ -1148,8 +1149,8 @@ class Planner:
         that converges with every left-out row more than SCREEN_ADD_M inside its bound is a
         solution of the whole NLP (those rows' multipliers are zero).  At most
         FSQP_SCREEN_ROUNDS screened runs, then one with every row; each run meets every row
-        at its end; ``max_iter`` bounds the iterations of all the runs together.  ``x0`` must meet every row.  (Only for problems with obstacles, see
-        :meth:`run`.)"""
+        at its end; ``max_iter`` bounds the iterations of all the runs together.  ``x0``
+        must meet every row.  (Only for problems with obstacles, see :meth:`run`.)"""
         keep = ~self.screenable | (self._margins(x0, p_all) < FSQP_SCREEN_KEEP_M)
         x, iters, rounds, out = np.asarray(x0, float), 0, [], None
         budget = int(max_iter or self.problem.solver["max_iter"])  # over all the runs
