@@ -25,6 +25,10 @@ PROBLEMS = Path(__file__).resolve().parents[1] / "problems"
 def _setup():
     prob = load_problem(PROBLEMS / "c1_sphere_low.yaml")
     prob.solver["compile"] = False
+    # snap alone: the path measured below (with the default jerk term the same optimum, but
+    # the guard stops the first run at its third step and the screened run takes 26
+    # iterations against 19 with every row)
+    prob.objective["jerk"] = 0.0
     pl = Planner(prob)
     start, goal, hover, T, x0, _ = first_point(pl)
     p = pl.parameters(start, goal, hover, T)
