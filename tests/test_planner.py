@@ -321,10 +321,8 @@ def test_c1_warm_resolve_after_goal_change(c1):
     cold = Planner(tight).solve(goal=goal)
     assert cold.info["method"] == "ipopt" and cold.success
     assert plan2.info["snap"] == pytest.approx(cold.info["snap"], rel=1e-6)  # unscaled
-    # (to 50 um: with the default jerk term the optimum is flatter along a few directions,
-    # measured 11 um apart on one control point, snap equal to 1e-6)
     for q in plan2.coeffs:
-        np.testing.assert_allclose(plan2.coeffs[q], cold.coeffs[q], atol=5e-5)
+        np.testing.assert_allclose(plan2.coeffs[q], cold.coeffs[q], atol=1e-5)
     # and back: the original goal again
     plan3 = planner.solve()
     assert plan3.info["method"] == "sqp" and plan3.success
