@@ -336,3 +336,23 @@ def test_free_duration_exact_hessian_matches_casadi_ad(weights, monkeypatch):
     hk = _compile_o0(monkeypatch, eh.instant, eh.key, eh.name)
     H3 = np.asarray(ca.densify(eh.assemble(hk)(xe, p, 0.8, lam)))
     np.testing.assert_allclose(H3, H1, rtol=1e-12, atol=1e-12 * np.abs(H1).max())
+
+
+def test_warm_sqp_hessian_with_the_jerk_term_matches_casadi_ad():
+    """The warm-start SQP's objective Hessian with the jerk term (the rest by CasADi, the
+    jerk term instant by instant, objective.JerkHessian, interpreted here) equals CasADi's
+    Hessian of the whole objective; on b_paper, whose robots are not flat outputs."""
+    from cableplan.planner.callbacks import LagrangianHessian
+    d = copy.deepcopy(_raw("b_paper"))
+    d.setdefault("objective", {})["jerk"] = 3.0
+    d.setdefault("solver", {})["compile"] = False
+    pl = Planner(parse_problem(d))
+    cb = LagrangianHessian(pl)
+    assert cb.jerk is not None and cb.jerk.function() is None  # compile: false
+    x, p = _point(pl, 4)
+    p[pl.npar] = 0.37  # the snap scale
+    X, Pp = pl.nlp["x"], pl.nlp["p"]
+    ad = np.asarray(ca.Function("h", [X, Pp], [ca.hessian(pl.nlp["f"], X)[0]])(x, p))
+    ours = np.asarray(cb.Hf(x, p)) + np.asarray(cb.jerk.assemble(False)(x, p))
+    assert np.abs(ad).max() > 0
+    np.testing.assert_allclose(ours, ad, rtol=1e-8, atol=1e-10 * np.abs(ad).max())

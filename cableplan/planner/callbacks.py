@@ -182,7 +182,8 @@ class Progress(ca.Callback):
 
 
 class LagrangianHessian(ca.Callback):
-    """Exact Hessian of the Lagrangian for the warm-start SQP: the objective's (CasADi) plus
+    """Exact Hessian of the Lagrangian for the warm-start SQP: the objective's (CasADi; its
+    jerk term instant by instant, :class:`.objective.JerkHessian`) plus
     the constraints' curvature at the instants with non-zero multipliers
     (:meth:`ConstraintDerivatives.curvature`); eigenvalues clipped at a small positive floor
     when the sum is not positive definite (the QP solver needs a convex QP)."""
@@ -192,7 +193,13 @@ class LagrangianHessian(ca.Callback):
         X, Pp = planner.nlp["x"], planner.nlp["p"]
         self.pl = planner
         self.nx, self.np_ = X.numel(), Pp.numel()
-        self.Hf = ca.Function("hess_f", [X, Pp], [ca.hessian(planner.nlp["f"], X)[0]])
+        # the jerk term's Hessian instant by instant (compiled once cached, see JerkHessian)
+        self.jerk = None
+        f = planner.nlp["f"]
+        if planner._jerk_weight is not None:
+            from .objective import JerkHessian
+            self.jerk, f = JerkHessian(planner), planner._f_nojerk
+        self.Hf = ca.Function("hess_f", [X, Pp], [ca.hessian(f, X)[0]])
         self.construct("lagrangian_hessian", {})
 
     def get_n_in(self):
@@ -217,7 +224,11 @@ class LagrangianHessian(ca.Callback):
         pl = self.pl
         x, p = np.asarray(arg[0]).ravel(), np.asarray(arg[1]).ravel()
         lam_f, lam_g = float(arg[2]), np.asarray(arg[3]).ravel()
-        H = lam_f * np.asarray(self.Hf(x, p))
+        H = np.asarray(self.Hf(x, p))
+        if self.jerk is not None:
+            hj = self.jerk.function() or self.jerk.assemble(False)
+            H = H + np.asarray(hj(x, p))
+        H = lam_f * H
         nout, nR = len(pl.outputs), len(pl.problem.system.robots)
         Y = np.asarray(pl.Ytau_fun(x, p))
         H += pl.derivs.curvature(Y, p[pl.npar - 1], p[6 * nout:6 * nout + nR],

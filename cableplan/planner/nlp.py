@@ -391,6 +391,7 @@ class Planner:
         # jerk: the robots' mean squared jerk over the instants, per JERK_REF^2; its
         # Hessian in the objective-Hessian solvers is the Gauss-Newton one, as formation's
         self._jerk_weight = None
+        self._f_nojerk = f
         if w["jerk"] > 0:
             JK = self.inst_jerk.map(N)(Ytau, ca.repmat(s, 1, N), ca.repmat(yawp, 1, N),
                                        ca.repmat(TP, 1, N))
@@ -757,10 +758,13 @@ class Planner:
 
     def prepare_warm(self) -> float:
         """Build the warm re-solve's SQP now (else the first re-solve does: c1 0.07 s, c3
-        0.35 s, mostly the symbolic curvature); returns the seconds it took."""
+        0.35 s, mostly the symbolic curvature) and, with the jerk term, start the compile of
+        its Hessian (:class:`.objective.JerkHessian`); returns the seconds it took."""
         t0 = time.perf_counter()
         self._sqp_solver()
         self.derivs._curvature_function()
+        if self._hess_cb.jerk is not None:
+            self._hess_cb.jerk.function()  # its compile started, when not cached
         return time.perf_counter() - t0
 
     def finish(self, plan: Plan, start, goal, hover, refine: int, deadline=None) -> Plan:

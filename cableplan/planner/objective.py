@@ -3,11 +3,19 @@ Hessian of the objective-Hessian solvers (the terms themselves are built in
 :meth:`Planner._build`)."""
 from __future__ import annotations
 
+import hashlib
+import inspect
+import logging
+
 import casadi as ca
 import numpy as np
 
+from ..compiled import compile_functions
+
+log = logging.getLogger("cableplan")
+
 __all__ = ["objective_hessian", "formation_ref", "taylor_jacobian", "FORMATION_LENGTH",
-           "JERK_REF"]
+           "JERK_REF", "JerkHessian"]
 
 FORMATION_LENGTH = 0.05  # m: a formation deviation of this size costs objective.formation
 #: m/s^3: the robots' jerk of this size (root mean square over the instants, summed over the
@@ -72,3 +80,66 @@ def formation_ref(planner, start, goal) -> np.ndarray:
     u = planner.tau
     blend = u ** 3 * (10 - 15 * u + 6 * u ** 2)
     return (a[:, None] + (b - a)[:, None] * blend[None, :]).ravel(order="F")
+
+
+class JerkHessian:
+    """The exact Hessian in X of the objective's jerk term, instant by instant, for the
+    warm-start SQP (callbacks.LagrangianHessian): ``w sum_k JY_k^T d2|j(y_k)|^2/dy2 JY_k``.
+    CasADi's Hessian of the whole mapped term goes through the flatness map at every
+    instant: 46 ms a call on c1 (the rest of the objective's Hessian 0.05 ms), the warm
+    re-solve 22 -> 167 ms.  The per-instant Hessian is compiled in the background (its own
+    small library, cached like the others) and serves once it is there; until then CasADi's
+    serves."""
+
+    def __init__(self, planner):
+        self.pl = planner
+        inst = planner.inst_jerk
+        code = inspect.getsource(JerkHessian._instant)
+        self.key = f"{inst.serialize()}|{code}"
+        self.name = f"cp_hj_{hashlib.sha1(self.key.encode()).hexdigest()[:10]}"
+        self._lib_fn = None
+        self._assembled = {}
+        self.pending = False
+
+    def _instant(self) -> ca.Function:
+        """(y, s, yaw, theta) -> d2 |jerk|^2 / dy2 at one instant (ny x ny)."""
+        pl = self.pl
+        y, s = ca.SX.sym("y", pl.inst.size1_in(0)), ca.SX.sym("s")
+        yaw, th = ca.SX.sym("yaw", pl.inst.size1_in(2)), ca.SX.sym("theta", pl.inst.size1_in(3))
+        H = ca.hessian(ca.sumsqr(pl.inst_jerk(y, s, yaw, th)), y)[0]
+        return ca.Function(self.name, [y, s, yaw, th], [H])
+
+    def function(self) -> ca.Function | None:
+        """(X, P) -> the term's Hessian with the compiled per-instant Hessian, when cached
+        (else None; a background compile is started, with compiled constraint derivatives)."""
+        if self._lib_fn is None:
+            pl = self.pl
+            if not pl.compile_mode or pl.problem.solver["expand"] or not pl.derivs.compiled:
+                return None
+            try:
+                lib = compile_functions("cableplan_hessian", lambda: [self._instant()],
+                                        wait=False, key=self.key, names=[self.name])
+            except Exception as exc:  # no compiler, read-only cache, an earlier failure
+                log.info("planner: no compiled jerk Hessian (%s)", exc)
+                return None
+            if lib.get("pending"):
+                self.pending = True
+                return None
+            self._lib_fn = lib[self.name]
+        return self.assemble(True)
+
+    def assemble(self, compiled: bool) -> ca.Function:
+        """The mapped, assembled Hessian, with the compiled or the interpreted per-instant
+        one."""
+        if compiled not in self._assembled:
+            pl = self.pl
+            hk = self._lib_fn if compiled else self._instant()
+            Ytau, X, P, s, yawp, TP, _ = pl._deriv_args
+            N = pl.N
+            ny = pl.inst.size1_in(0)
+            Hs = hk.map(N)(Ytau, ca.repmat(s, 1, N), ca.repmat(yawp, 1, N),
+                           ca.repmat(TP, 1, N))
+            JY = taylor_jacobian(Ytau, X, pl.nlp["p"])
+            H = pl._jerk_weight * ca.mtimes([JY.T, ca.diagcat(*ca.horzsplit(Hs, ny)), JY])
+            self._assembled[compiled] = ca.Function("hess_jerk", [X, pl.nlp["p"]], [H])
+        return self._assembled[compiled]
