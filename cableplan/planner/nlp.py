@@ -758,13 +758,14 @@ class Planner:
 
     def prepare_warm(self) -> float:
         """Build the warm re-solve's SQP now (else the first re-solve does: c1 0.07 s, c3
-        0.35 s, mostly the symbolic curvature) and, with the jerk term, start the compile of
-        its Hessian (:class:`.objective.JerkHessian`); returns the seconds it took."""
+        0.35 s, mostly the symbolic curvature) and, with the jerk term, compile its Hessian
+        (:class:`.objective.JerkHessian`: gcc, once per topology, with ``solver.compile``
+        true; in the background with ``auto``); returns the seconds it took."""
         t0 = time.perf_counter()
         self._sqp_solver()
         self.derivs._curvature_function()
-        if self._hess_cb.jerk is not None:
-            self._hess_cb.jerk.function()  # its compile started, when not cached
+        if self._hess_cb.jerk is not None:  # compiled now with compile: true, else started
+            self._hess_cb.jerk.function(wait=self.compile_mode is True)
         return time.perf_counter() - t0
 
     def finish(self, plan: Plan, start, goal, hover, refine: int, deadline=None) -> Plan:

@@ -109,16 +109,17 @@ class JerkHessian:
         H = ca.hessian(ca.sumsqr(pl.inst_jerk(y, s, yaw, th)), y)[0]
         return ca.Function(self.name, [y, s, yaw, th], [H])
 
-    def function(self) -> ca.Function | None:
+    def function(self, wait: bool = False) -> ca.Function | None:
         """(X, P) -> the term's Hessian with the compiled per-instant Hessian, when cached
-        (else None; a background compile is started, with compiled constraint derivatives)."""
+        (else None; a background compile is started, with compiled constraint derivatives;
+        ``wait``: compiled now, gcc about 14 s on c1)."""
         if self._lib_fn is None:
             pl = self.pl
             if not pl.compile_mode or pl.problem.solver["expand"] or not pl.derivs.compiled:
                 return None
             try:
                 lib = compile_functions("cableplan_hessian", lambda: [self._instant()],
-                                        wait=False, key=self.key, names=[self.name])
+                                        wait=wait, key=self.key, names=[self.name])
             except Exception as exc:  # no compiler, read-only cache, an earlier failure
                 log.info("planner: no compiled jerk Hessian (%s)", exc)
                 return None
