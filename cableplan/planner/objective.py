@@ -87,9 +87,10 @@ class JerkHessian:
     warm-start SQP (callbacks.LagrangianHessian): ``w sum_k JY_k^T d2|j(y_k)|^2/dy2 JY_k``.
     CasADi's Hessian of the whole mapped term goes through the flatness map at every
     instant: 46 ms a call on c1 (the rest of the objective's Hessian 0.05 ms), the warm
-    re-solve 22 -> 167 ms.  The per-instant Hessian is compiled in the background (its own
-    small library, cached like the others) and serves once it is there; until then CasADi's
-    serves."""
+    re-solve 22 -> 167 ms.  The per-instant Hessian is compiled (its own library, cached
+    like the others) and serves once it is there; until then, and for per-instant Hessians
+    over hessian.MAX_INSTRUCTIONS (gcc would take minutes: generated s93's has 2.1 million
+    instructions, s38's 0.65 million), it serves interpreted."""
 
     def __init__(self, planner):
         self.pl = planner
@@ -100,14 +101,19 @@ class JerkHessian:
         self._lib_fn = None
         self._assembled = {}
         self.pending = False
+        self._too_big = None  # its per-instant Hessian over hessian.MAX_INSTRUCTIONS
+        self._fn = None
 
     def _instant(self) -> ca.Function:
-        """(y, s, yaw, theta) -> d2 |jerk|^2 / dy2 at one instant (ny x ny)."""
+        """(y, s, yaw, theta) -> d2 |jerk|^2 / dy2 at one instant (ny x ny; built once)."""
+        if self._fn is not None:
+            return self._fn
         pl = self.pl
         y, s = ca.SX.sym("y", pl.inst.size1_in(0)), ca.SX.sym("s")
         yaw, th = ca.SX.sym("yaw", pl.inst.size1_in(2)), ca.SX.sym("theta", pl.inst.size1_in(3))
         H = ca.hessian(ca.sumsqr(pl.inst_jerk(y, s, yaw, th)), y)[0]
-        return ca.Function(self.name, [y, s, yaw, th], [H])
+        self._fn = ca.Function(self.name, [y, s, yaw, th], [H])
+        return self._fn
 
     def function(self, wait: bool = False) -> ca.Function | None:
         """(X, P) -> the term's Hessian with the compiled per-instant Hessian, when cached
@@ -116,6 +122,13 @@ class JerkHessian:
         if self._lib_fn is None:
             pl = self.pl
             if not pl.compile_mode or pl.problem.solver["expand"] or not pl.derivs.compiled:
+                return None
+            if self._too_big is None:
+                from ..compiled import _path
+                from .hessian import MAX_INSTRUCTIONS
+                self._too_big = (not _path("cableplan_hessian", self.key).is_file()
+                                 and self._instant().n_instructions() > MAX_INSTRUCTIONS)
+            if self._too_big:
                 return None
             try:
                 lib = compile_functions("cableplan_hessian", lambda: [self._instant()],
