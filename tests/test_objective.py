@@ -67,14 +67,8 @@ def test_formation_term_is_the_documented_sum_and_its_hessian_is_gauss_newton():
     plan's own full state (flatness map evaluated numerically) and rest states; the
     objective-Hessian solver's Hessian is the exact snap part plus 2 w/N J^T J."""
     prob = parse_problem(_c1({"formation": 2.0, "jerk": 0.0}))
-    pl = Planner(prob)
-    plan = pl.solve()
-    assert plan.success
-    x = pl._pack(plan.coeffs, plan.duration)
-    start, goal, hover = pl._boundaries(None, None)
-    p = pl.parameters(start, goal, hover, plan.duration)
-    X, P = pl.nlp["x"], pl.nlp["p"]
-    form = float(ca.Function("d", [X, P], [pl.nlp["f"] - pl._f_base])(x, p))
+    pl, plan, x, p, form = _solved(prob)
+    start, goal, _ = pl._boundaries(None, None)
 
     S = plan.sample(pl.tau * plan.duration)
     robots = prob.system.robots
@@ -91,8 +85,29 @@ def test_formation_term_is_the_documented_sum_and_its_hessian_is_gauss_newton():
     assert form == pytest.approx(cost, rel=1e-9, abs=1e-12)
     assert cost > 0
 
-    Jr = ca.jacobian(pl._form_resid, X)
-    H_ref = ca.hessian(pl._f_base, X)[0] + 2 * pl._form_weight * ca.mtimes(Jr.T, Jr)
+    _assert_gauss_newton(pl, x, p, ca.sqrt(pl._form_weight) * pl._form_resid)
+
+
+def _solved(prob):
+    """A solve of ``prob``: (planner, plan, its point x, the parameters p, the value there of
+    the objective's terms beyond f_base)."""
+    pl = Planner(prob)
+    plan = pl.solve()
+    assert plan.success
+    x = pl._pack(plan.coeffs, plan.duration)
+    start, goal, hover = pl._boundaries(None, None)
+    p = pl.parameters(start, goal, hover, plan.duration)
+    X, P = pl.nlp["x"], pl.nlp["p"]
+    extra = float(ca.Function("d", [X, P], [pl.nlp["f"] - pl._f_base])(x, p))
+    return pl, plan, x, p, extra
+
+
+def _assert_gauss_newton(pl, x, p, resid):
+    """The objective-Hessian solver's Hessian at (x, p) is f_base's exact Hessian plus
+    2 J^T J of the weighted residual ``resid`` (whose squared norm is the rest of f)."""
+    X, P = pl.nlp["x"], pl.nlp["p"]
+    J = ca.jacobian(resid, X)
+    H_ref = ca.hessian(pl._f_base, X)[0] + 2 * ca.mtimes(J.T, J)
     H_ref = np.array(ca.Function("h", [X, P], [H_ref])(x, p))
     H = np.array(ca.Function("h", [X, P], [pl.objective_hessian()])(x, p))
     assert np.abs(H - H_ref).max() <= 1e-9 * np.abs(H_ref).max()
@@ -109,26 +124,15 @@ def test_jerk_term_is_the_documented_sum_and_its_hessian_is_gauss_newton():
     d.setdefault("solver", {})["compile"] = False
     prob = parse_problem(d)
     assert all(r.point not in prob.flatmap.outputs for r in prob.system.robots)
-    pl = Planner(prob)
-    plan = pl.solve()
-    assert plan.success
-    x = pl._pack(plan.coeffs, plan.duration)
-    start, goal, hover = pl._boundaries(None, None)
-    p = pl.parameters(start, goal, hover, plan.duration)
-    X, P = pl.nlp["x"], pl.nlp["p"]
-    term = float(ca.Function("d", [X, P], [pl.nlp["f"] - pl._f_base])(x, p))
+    pl, plan, x, p, term = _solved(prob)
     S = plan.sample(pl.tau * plan.duration)
     cost = sum(np.sum(S["jerk"][:, r.point - 1] ** 2) for r in prob.system.robots)
     cost *= 0.3 / pl.N / JERK_REF ** 2
     assert cost > 0
     assert term == pytest.approx(cost, rel=1e-9)
 
-    J = ca.jacobian(ca.sqrt(pl._jerk_weight) * ca.vec(
-        pl.inst_jerk.map(pl.N)(*[a for a in _instant_args(pl)])), X)
-    H_ref = ca.hessian(pl._f_base, X)[0] + 2 * ca.mtimes(J.T, J)
-    H_ref = np.array(ca.Function("h", [X, P], [H_ref])(x, p))
-    H = np.array(ca.Function("h", [X, P], [pl.objective_hessian()])(x, p))
-    assert np.abs(H - H_ref).max() <= 1e-9 * np.abs(H_ref).max()
+    _assert_gauss_newton(pl, x, p, ca.sqrt(pl._jerk_weight) * ca.vec(
+        pl.inst_jerk.map(pl.N)(*_instant_args(pl))))
 
 
 def _instant_args(pl):

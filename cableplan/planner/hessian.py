@@ -29,7 +29,7 @@ import casadi as ca
 import numpy as np
 
 from ..compiled import compile_functions
-from .objective import FORMATION_LENGTH, taylor_jacobian
+from .objective import FORMATION_LENGTH, instant_blocks
 
 __all__ = ["ExactHessian"]
 
@@ -39,6 +39,35 @@ _SOURCE_DIGEST = hashlib.sha1(Path(__file__).read_bytes()).hexdigest()
 #: 28 s on generated s91's 197 000 (n = 6, order 10) and more than 8 minutes on s93's
 #: 2.07 million (n = 12, order 14)
 MAX_INSTRUCTIONS = 800_000
+
+
+def load_instant_library(planner, key: str, name: str, instant, pending: bool,
+                         wait: bool = False, what: str = "Hessian"):
+    """A per-instant Function's compiled library (in the ``cableplan_hessian`` cache):
+    ``(function, pending)``, ``function`` None while it is not cached.  Not for planners
+    without compiled constraint derivatives (``compile: false``, ``expand``), nor for a
+    function over MAX_INSTRUCTIONS (gcc would take minutes); otherwise a missing library's
+    compile is started in the background (``wait``: compiled now), and while ``pending`` is
+    not looked for again until it is there.  ``instant``: builds the Function (called only
+    when needed)."""
+    if (not planner.compile_mode or planner.problem.solver["expand"]
+            or not planner.derivs.compiled):
+        return None, pending
+    from ..compiled import _path
+    cached = _path("cableplan_hessian", key).is_file()
+    if pending and not cached and not wait:
+        return None, True
+    if not cached and instant().n_instructions() > MAX_INSTRUCTIONS:
+        return None, False
+    try:
+        lib = compile_functions("cableplan_hessian", lambda: [instant()], wait=wait,
+                                key=key, names=[name])
+    except Exception as exc:  # no compiler, read-only cache, an earlier failure
+        log.info("planner: no compiled %s (%s)", what, exc)
+        return None, pending
+    if lib.get("pending"):
+        return None, True
+    return lib[name], False
 
 
 class ExactHessian:
@@ -158,9 +187,9 @@ class ExactHessian:
 
     def _assemble(self, hk: ca.Function) -> ca.Function:
         pl = self.pl
-        N, ny = pl.N, self.ny
+        N = pl.N
         m = self._sizes[3]
-        Ytau, X, P, s, yawp, TP, _ = pl._deriv_args
+        Ytau, X, _, s, yawp, TP, _ = pl._deriv_args
         pp = pl.nlp["p"]
         lam_f = ca.MX.sym("lam_f")
         lam_g = ca.MX.sym("lam_g", pl.nlp["g"].sparsity())
@@ -173,9 +202,7 @@ class ExactHessian:
         Hs = hk.map(N)(Ytau, ca.repmat(s, 1, N), ca.repmat(yawp, 1, N), ca.repmat(TP, 1, N),
                        LAM, ca.repmat(a, 1, N), ca.repmat(b, 1, N), ref,
                        ca.repmat(pl.hover, 1, N), ca.repmat(c, 1, N))  # (ny, ny N)
-        JY = taylor_jacobian(Ytau, X, P)
-        blocks = ca.diagcat(*ca.horzsplit(Hs, ny))
-        H = ca.mtimes([JY.T, blocks, JY])
+        H = instant_blocks(pl, Hs)
         fq = pl._f_quad
         if fq is not None:
             H = H + lam_f * ca.hessian(fq, X)[0]

@@ -22,19 +22,15 @@ from __future__ import annotations
 
 import hashlib
 import inspect
-import logging
 
 import casadi as ca
 import numpy as np
 import scipy.sparse as sp
 
-from ..compiled import compile_functions
-from .hessian import MAX_INSTRUCTIONS
+from .hessian import load_instant_library
 from .objective import FORMATION_LENGTH, taylor_jacobian
 
 __all__ = ["FreeDurationHessian"]
-
-log = logging.getLogger("cableplan")
 
 
 class FreeDurationHessian:
@@ -104,28 +100,11 @@ class FreeDurationHessian:
         return self._functions[False]
 
     def _ready(self) -> bool:
-        pl = self.pl
-        if self._lib_fn is not None:
-            return True
-        if not pl.compile_mode or pl.problem.solver["expand"] or not pl.derivs.compiled:
-            return False
-        from ..compiled import _path
-        cached = _path("cableplan_hessian", self.key).is_file()
-        if self.pending and not cached:
-            return False
-        if not cached and self.instant().n_instructions() > MAX_INSTRUCTIONS:
-            return False  # gcc would take minutes: CasADi's Hessian serves
-        try:
-            lib = compile_functions("cableplan_hessian", lambda: [self.instant()],
-                                    wait=False, key=self.key, names=[self.name])
-        except Exception as exc:  # no compiler, read-only cache, an earlier failure
-            log.info("planner: no compiled free-duration Hessian (%s)", exc)
-            return False
-        if lib.get("pending"):
-            self.pending = True
-            return False
-        self._lib_fn = lib[self.name]
-        return True
+        if self._lib_fn is None:
+            self._lib_fn, self.pending = load_instant_library(
+                self.pl, self.key, self.name, self.instant, self.pending,
+                what="free-duration Hessian")
+        return self._lib_fn is not None
 
     def assemble(self, hk: ca.Function) -> ca.Function:
         """sum_k Z_k^T H_k Z_k + lam_f d2 f_quad (see the module) with the per-instant

@@ -123,6 +123,18 @@ class _Ladder:
         score = self._score(plan)
         self.candidates.append((score, plan, f"{strategy} (the guess itself)"))
 
+    def from_guess(self, note, strategy, planner, C, hessians, cap=None):
+        """The guess ``C`` as a candidate (``note``), then the feasible SQP from it (see
+        feasible_first) and an attempt per Hessian of ``hessians`` (the first capped at
+        ``cap`` iterations), all named after ``strategy``; returns the guess, packed."""
+        self.note_guess(note, planner, C)
+        x = planner._pack(C, self.T)
+        self.feasible_first(strategy, planner, x)
+        for i, h in enumerate(hessians):
+            self.attempt(f"{strategy}, {h} Hessian", planner, x, h,
+                         max_iter=cap if i == 0 else None)
+        return x
+
     def feasible_first(self, strategy, planner, x0):
         """The feasible SQP from ``x0`` when it meets every row, or does once projected onto
         them (a detour a few mm inside an obstacle's margin), before any IPOPT attempt from
@@ -276,8 +288,6 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
 
     # 1. the primary guess
     guide, motion, strategy, C0 = primary_guess(planner, start, goal, T, initial)
-    L.note_guess(strategy, planner, C0)
-    x0 = planner._pack(C0, T)
     # the objective's Hessian first (no second derivatives of the flatness map: each
     # iteration ~10x cheaper than the exact one; measured on generated problems with a shape
     # change: s8 59 -> 33 iterations, s31 4.8 -> 1.6 s, s73 2.6 -> 0.4 s); its iterates may
@@ -285,13 +295,10 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
     # attempt then stops as diverged and the exact Hessian takes over from the same guess
     # (every objective-Hessian attempt capped at FIRST_CAP, and never above max_iter)
     cap = min(FIRST_CAP, prob.solver["max_iter"]) if hess_user == "objective" else None
+    # (2. the exact Hessian from the same guess when the user's is the objective's)
+    both = (hess_user, "exact") if hess_user == "objective" else (hess_user,)
     # first of all, when the guess meets every row: the feasible SQP (see feasible_first)
-    L.feasible_first(strategy, planner, x0)
-    L.attempt(f"{strategy}, {hess_user} Hessian", planner, x0, hess_user, max_iter=cap)
-
-    # 2. the exact Hessian from the same guess
-    if hess_user == "objective":
-        L.attempt(f"{strategy}, exact Hessian", planner, x0, "exact")
+    x0 = L.from_guess(strategy, strategy, planner, C0, both, cap)
 
     # 3. obstacles (or another limit broken at rest on the straight way): detour, homotopy,
     # another detour
@@ -300,41 +307,26 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
             det = guide.motion("detour") if L.solved is None and L.remaining() > 0 else None
             if det is not None:
                 C, _, how = guide.guess(det, planner.basis, planner.K, T, planner.N)
-                L.note_guess(_motion_strategy(det), planner, C)
-                xd = planner._pack(C, T)
-                L.feasible_first(f"{_motion_strategy(det)} ({how})", planner, xd)
-                L.attempt(f"{_motion_strategy(det)} ({how}), {hess_user} Hessian", planner,
-                          xd, hess_user, max_iter=cap)
-                if hess_user == "objective":
-                    L.attempt(f"{_motion_strategy(det)} ({how}), exact Hessian", planner,
-                              xd, "exact")
+                L.from_guess(_motion_strategy(det), f"{_motion_strategy(det)} ({how})",
+                             planner, C, both, cap)
         elif motion.kind == "detour" and guide.straight is not None:
             if not motion.taut and L.solved is None and L.remaining() > 0:
                 det = guide.motion("taut")  # the shortcut path's plan failed: the taut one
                 if det is not None:
                     C, _, how = guide.guess(det, planner.basis, planner.K, T, planner.N)
-                    L.note_guess(_motion_strategy(det), planner, C)
-                    xd = planner._pack(C, T)
-                    L.feasible_first(f"{_motion_strategy(det)} ({how})", planner, xd)
-                    L.attempt(f"{_motion_strategy(det)} ({how}), {hess_user} Hessian",
-                              planner, xd, hess_user, max_iter=cap)
+                    L.from_guess(_motion_strategy(det), f"{_motion_strategy(det)} ({how})",
+                                 planner, C, (hess_user,), cap)
             C, _, _ = guide.guess(guide.straight, planner.basis, planner.K, T, planner.N)
-            L.note_guess("quasi-static, straight through", planner, C)
-            xs = planner._pack(C, T)
-            L.feasible_first("quasi-static, straight through", planner, xs)
-            L.attempt(f"quasi-static, straight through, {hess_user} Hessian", planner,
-                      xs, hess_user, max_iter=cap)
+            L.from_guess("quasi-static, straight through", "quasi-static, straight through",
+                         planner, C, (hess_user,), cap)
         if L.solved is None and L.remaining() > 0 and prob.obstacles:
             _homotopy(L, planner, x0, hess_user)
         if L.solved is None and L.remaining() > 0:
             det = guide.motion("detour", seed=1)
             if det is not None:
                 C, _, _ = guide.guess(det, planner.basis, planner.K, T, planner.N)
-                L.note_guess("another detour (seed 1)", planner, C)
-                xd = planner._pack(C, T)
-                L.feasible_first("another detour (seed 1, wider margins)", planner, xd)
-                L.attempt("another detour (seed 1, wider margins), exact Hessian", planner,
-                          xd, "exact")
+                L.from_guess("another detour (seed 1)", "another detour (seed 1, wider margins)",
+                             planner, C, ("exact",))
 
     # 4. more instants, from the best point so far
     if L.solved is None and L.remaining() > 0:

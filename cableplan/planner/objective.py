@@ -5,17 +5,12 @@ from __future__ import annotations
 
 import hashlib
 import inspect
-import logging
 
 import casadi as ca
 import numpy as np
 
-from ..compiled import compile_functions
-
-log = logging.getLogger("cableplan")
-
-__all__ = ["objective_hessian", "formation_ref", "taylor_jacobian", "FORMATION_LENGTH",
-           "JERK_REF", "JerkHessian"]
+__all__ = ["objective_hessian", "formation_ref", "taylor_jacobian", "instant_blocks",
+           "FORMATION_LENGTH", "JERK_REF", "JerkHessian"]
 
 FORMATION_LENGTH = 0.05  # m: a formation deviation of this size costs objective.formation
 #: m/s^3: the robots' jerk of this size (root mean square over the instants, summed over the
@@ -28,6 +23,15 @@ def taylor_jacobian(Ytau, X, P) -> ca.DM:
     are linear in the decision variables X (P: the NLP's parameters Ytau is built from)."""
     J = ca.Function("JY", [X, P], [ca.jacobian(ca.vec(Ytau), X)])
     return ca.sparsify(J(np.zeros(X.numel()), np.zeros(P.numel())))
+
+
+def instant_blocks(planner, Hs) -> ca.MX:
+    """``sum_k JY_k^T H_k JY_k``: per-instant blocks ``Hs`` (ny, ny N) in the instants' Taylor
+    coefficients, as a matrix in X (JY: :func:`taylor_jacobian`, constant)."""
+    Ytau, X, P = planner._deriv_args[:3]
+    JY = taylor_jacobian(Ytau, X, P)
+    blocks = ca.diagcat(*ca.horzsplit(Hs, planner.inst.size1_in(0)))
+    return ca.mtimes([JY.T, blocks, JY])
 
 
 def objective_hessian(planner):
@@ -56,10 +60,7 @@ def objective_hessian(planner):
     Ytau, _, _, s, yawp, TP, _ = planner._deriv_args
     M = AtA(Ytau, ca.repmat(s, 1, planner.N), ca.repmat(yawp, 1, planner.N),
             ca.repmat(TP, 1, planner.N))  # (ny, ny N)
-    ny = ytau.numel()
-    JY = taylor_jacobian(Ytau, X, planner.nlp["p"])
-    blocks = ca.diagcat(*ca.horzsplit(M, ny))
-    return ca.hessian(planner._f_base, X)[0] + ca.mtimes([JY.T, blocks, JY])
+    return ca.hessian(planner._f_base, X)[0] + instant_blocks(planner, M)
 
 
 def formation_ref(planner, start, goal) -> np.ndarray:
@@ -101,7 +102,6 @@ class JerkHessian:
         self._lib_fn = None
         self._assembled = {}
         self.pending = False
-        self._too_big = None  # its per-instant Hessian over hessian.MAX_INSTRUCTIONS
         self._fn = None
 
     def _instant(self) -> ca.Function:
@@ -118,28 +118,14 @@ class JerkHessian:
     def function(self, wait: bool = False) -> ca.Function | None:
         """(X, P) -> the term's Hessian with the compiled per-instant Hessian, when cached
         (else None; a background compile is started, with compiled constraint derivatives;
-        ``wait``: compiled now, gcc about 14 s on c1)."""
+        ``wait``: compiled now, gcc about 14 s on c1; see hessian.load_instant_library)."""
         if self._lib_fn is None:
-            pl = self.pl
-            if not pl.compile_mode or pl.problem.solver["expand"] or not pl.derivs.compiled:
+            from .hessian import load_instant_library
+            self._lib_fn, self.pending = load_instant_library(
+                self.pl, self.key, self.name, self._instant, self.pending, wait=wait,
+                what="jerk Hessian")
+            if self._lib_fn is None:
                 return None
-            if self._too_big is None:
-                from ..compiled import _path
-                from .hessian import MAX_INSTRUCTIONS
-                self._too_big = (not _path("cableplan_hessian", self.key).is_file()
-                                 and self._instant().n_instructions() > MAX_INSTRUCTIONS)
-            if self._too_big:
-                return None
-            try:
-                lib = compile_functions("cableplan_hessian", lambda: [self._instant()],
-                                        wait=wait, key=self.key, names=[self.name])
-            except Exception as exc:  # no compiler, read-only cache, an earlier failure
-                log.info("planner: no compiled jerk Hessian (%s)", exc)
-                return None
-            if lib.get("pending"):
-                self.pending = True
-                return None
-            self._lib_fn = lib[self.name]
         return self.assemble(True)
 
     def assemble(self, compiled: bool) -> ca.Function:
@@ -148,12 +134,10 @@ class JerkHessian:
         if compiled not in self._assembled:
             pl = self.pl
             hk = self._lib_fn if compiled else self._instant()
-            Ytau, X, P, s, yawp, TP, _ = pl._deriv_args
+            Ytau, X, _, s, yawp, TP, _ = pl._deriv_args
             N = pl.N
-            ny = pl.inst.size1_in(0)
             Hs = hk.map(N)(Ytau, ca.repmat(s, 1, N), ca.repmat(yawp, 1, N),
                            ca.repmat(TP, 1, N))
-            JY = taylor_jacobian(Ytau, X, pl.nlp["p"])
-            H = pl._jerk_weight * ca.mtimes([JY.T, ca.diagcat(*ca.horzsplit(Hs, ny)), JY])
+            H = pl._jerk_weight * instant_blocks(pl, Hs)
             self._assembled[compiled] = ca.Function("hess_jerk", [X, pl.nlp["p"]], [H])
         return self._assembled[compiled]
