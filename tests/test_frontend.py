@@ -307,3 +307,47 @@ def test_in_a_daemon_process_the_tries_run_in_process(blocked, monkeypatch):
                         lambda *a, **k: pytest.fail("forked from a daemon"))
     res = frontend.search(prob, R0, R1, time_limit=10.0, seed=0)
     assert res["status"] == "found"
+
+
+def test_smoothed_guess_is_smoother_and_still_clean(monkeypatch):
+    """Guide.smoothed: a robot-tracking fit (labelled so here) whose dense check is clean is
+    replaced by a smoothed fit with a lower snap whose dense check (independently run) is
+    clean too; any other guess comes back as it is."""
+    from cableplan.plan import Plan, dense_check
+    from cableplan.planner.guide import Guide, violation_score
+    pl = Planner(parse_problem(dict(C1_BLOCKED, solver={"compile": False})))
+    start, goal, _ = pl._boundaries(None, None)
+    T = pl.problem.duration
+    g = Guide(pl.problem, start, goal)
+    m = g.motion("detour")
+    C, score, how = g.guess(m, pl.basis, pl.K, T, pl.N)
+    assert score <= 0.0
+    assert g.smoothed(m, pl.basis, pl.K, T, pl.N)[2] == how  # not a tracking fit: as it is
+    real = Guide.guess
+
+    def guess(self, motion, basis, order, duration, samples):
+        C, score, how = real(self, motion, basis, order, duration, samples)
+        return C, score, "robot-tracking fit (labelled)"
+
+    from cableplan.planner import guide as guide_mod
+    monkeypatch.setattr(Guide, "guess", guess)
+    monkeypatch.setattr(guide_mod, "SMOOTH_MIN_GAIN", 1.0)  # any gain taken
+    g2 = Guide(pl.problem, start, goal)
+    m2 = g2.motion("detour")
+    Cs, s2, how2 = g2.smoothed(m2, pl.basis, pl.K, T, pl.N)
+    assert "smoothed (snap weight" in how2 and s2 == 0.0
+    monkeypatch.setattr(guide_mod, "SMOOTH_MIN_GAIN", 1e-12)  # no gain is enough
+    g3 = Guide(pl.problem, start, goal)
+    m3 = g3.motion("detour")
+    assert g3.smoothed(m3, pl.basis, pl.K, T, pl.N)[2] == "robot-tracking fit (labelled)"
+    G = pl.basis.gram(4)
+
+    def snap(C):
+        return sum(float(C[q][:, d] @ G @ C[q][:, d]) for q in C for d in range(3))
+
+    assert snap(Cs) < snap(C)
+    chk = dense_check(Plan(pl.problem, pl.basis, Cs, T, info={"samples": pl.N}))
+    assert violation_score(chk, pl.problem.tension_min) <= 0.0
+    for q in C:  # the rest states are kept
+        np.testing.assert_allclose(Cs[q][:pl.K + 1], C[q][:pl.K + 1])
+        np.testing.assert_allclose(Cs[q][-pl.K - 1:], C[q][-pl.K - 1:])

@@ -133,7 +133,9 @@ def test_straight_translation_is_the_minimum_snap_line():
                                                         prob.flatmap.order))
 
 
-def test_tracking_fit_puts_the_robot_on_its_path():
+def _tracking_case():
+    """The anchored chain's straight motion: (problem, basis, order, rest-shape fit, instants,
+    the robots' path there) for the robot-tracking fit."""
     prob = parse_problem(ANCHORED)
     P0, P1 = rest_positions(prob, prob.start), rest_positions(prob, prob.goal)
     m = Motion(prob, P0, P1)
@@ -142,6 +144,11 @@ def test_tracking_fit_puts_the_robot_on_its_path():
     C0 = m.coeffs(basis, K, prob.flatmap.outputs)
     tau = np.linspace(0, 1, basis.size + 24)
     R = m.robots(basis, K, tau)
+    return prob, basis, K, C0, tau, R
+
+
+def test_tracking_fit_puts_the_robot_on_its_path():
+    prob, basis, K, C0, tau, R = _tracking_case()
     C, info = track_robots(prob, basis, K, C0, R, tau, 6.0)
     before, after = info["rms_m"]
     assert after < before
@@ -152,3 +159,38 @@ def test_tracking_fit_puts_the_robot_on_its_path():
     for q in prob.flatmap.outputs:  # the rest states are kept
         np.testing.assert_allclose(C[q][:K + 1], C0[q][:K + 1])
         np.testing.assert_allclose(C[q][-K - 1:], C0[q][-K - 1:])
+
+
+def _gram_snap(basis, C):
+    """The outputs' snap from the control points alone: sum of c^T G4 c per coordinate."""
+    G = basis.gram(4)
+    return sum(float(C[q][:, d] @ G @ C[q][:, d]) for q in C for d in range(3))
+
+
+def test_smoothed_tracking_trades_the_robots_path_for_snap():
+    """track_robots with ``smooth``: its snap is the Gram snap of the control points (up to
+    a constant), and a larger weight gives smoother outputs farther from the robots' path;
+    the robots' error it reports is the exact map's, and the rest states are kept."""
+    prob, basis, K, C0, tau, R = _tracking_case()
+    C, info = track_robots(prob, basis, K, C0, R, tau, 6.0)
+    assert info["snap"] == (None, None)  # no smoothing asked
+    rows, ref = [], None
+    for w in (1e2, 1e4, 1e6):
+        Cw, iw = track_robots(prob, basis, K, C, R, tau, 6.0, max_iter=40, smooth=w,
+                              snap_ref=ref)
+        ref = iw["snap_ref"]
+        # the residual's snap minus the Gram snap is the same constant at both ends
+        off0 = iw["snap"][0] - _gram_snap(basis, C)
+        off1 = iw["snap"][1] - _gram_snap(basis, Cw)
+        # (rounding: the terms are ~1e5 here, the snap changes by 1e3-1e5 between the ends)
+        assert off1 == pytest.approx(off0, abs=1e-6 * (abs(off0) + _gram_snap(basis, C)))
+        S = Plan(prob, basis, Cw, 6.0).sample(tau * 6.0)
+        rms = np.sqrt(np.mean((S["p"][:, 3] - R[:, 0]) ** 2))
+        assert rms == pytest.approx(iw["rms_m"][1], rel=1e-6)
+        for q in prob.flatmap.outputs:
+            np.testing.assert_allclose(Cw[q][:K + 1], C0[q][:K + 1])
+            np.testing.assert_allclose(Cw[q][-K - 1:], C0[q][-K - 1:])
+        rows.append((_gram_snap(basis, Cw), iw["rms_m"][1]))
+    snaps, errs = zip(*rows)
+    assert _gram_snap(basis, C) > snaps[0] > snaps[1] > snaps[2]
+    assert info["rms_m"][1] < errs[0] < errs[1] < errs[2]

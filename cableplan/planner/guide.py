@@ -31,6 +31,21 @@ __all__ = ["Guide", "violation_score"]
 _SCALES = {"thrust": 0.01, "tilt": 0.01, "body_rate": 0.1, "collision": 0.005,
            "separation": 0.005, "floor": 0.005}
 FAMILIES = ("thrust", "tilt", "tension", "collision", "separation", "floor", "body_rate")
+#: the smoothed robot-tracking fit (Guide.smoothed): the tracking least squares with the
+#: outputs' snap added, at these weights in turn (each warm-started from the last; a weight
+#: w makes the first fit's snap count as a robots' RMS error of sqrt(w) mm), keeping the last
+#: fit whose dense check is clean.  A front end's path has corners that the exact tracking
+#: follows; the feasible SQP then walks the outputs smooth in steps that the flatness map's
+#: curvature keeps to a few mm.  Measured on generated s92 (n 12, four robots, a box): the
+#: guess's snap 16x lower at 1e4 (robots 9.9 mm off the path), and the feasible SQP from it
+#: converged in 166 iterations to the optimum it reached in 457 from the plain fit
+SMOOTH_WEIGHTS = (1e2, 1e3, 1e4)
+SMOOTH_ITER = 40
+#: ... and only when that fit's snap is at most SMOOTH_MIN_GAIN of the plain fit's: where the
+#: snap is the path's own (generated s55: x0.74 at weight 1e3, the next weight broke a
+#: limit), the plain fit stays (s55's feasible SQP took 3 iterations from it, 128 from the
+#: smoothed one)
+SMOOTH_MIN_GAIN = 0.1
 
 
 def violation_score(check: dict, tension_min: float) -> float:
@@ -170,6 +185,36 @@ class Guide:
                        f"{1e3 * info['rms_m'][1]:.3g} mm)")
         self._guesses[key] = (C, score, how)
         return C, score, how
+
+    def smoothed(self, motion: Motion, basis, order: int, duration: float, samples: int):
+        """:meth:`guess`, and when that is a robot-tracking fit whose dense check is clean,
+        the smoothest of its smoothed fits (SMOOTH_WEIGHTS) whose dense check is clean too,
+        if its snap is at most SMOOTH_MIN_GAIN of the plain fit's: (control points,
+        violation score, how).  Remembered per basis."""
+        key = ("smoothed", id(motion), basis.degree, basis.segments, float(duration))
+        if key in self._guesses:
+            return self._guesses[key]
+        C, score, how = self.guess(motion, basis, order, duration, samples)
+        best = (C, score, how)
+        if score <= 0.0 and how.startswith("robot-tracking"):
+            t = time.perf_counter()
+            tau = np.linspace(0.0, 1.0, basis.size + 24)
+            robots = motion.robots(basis, order, tau)
+            Cw, ref, gain = C, None, 1.0
+            for w in SMOOTH_WEIGHTS:
+                Cw, info = track_robots(self.problem, basis, order, Cw, robots, tau, duration,
+                                        max_iter=SMOOTH_ITER, smooth=w, snap_ref=ref)
+                ref = info["snap_ref"]  # the plain fit's snap, for every weight
+                if self._score(basis, Cw, duration, samples) > 0.0:
+                    break
+                gain = info["snap"][1] / max(ref, 1e-300)
+                best = (Cw, 0.0, f"{how}, smoothed (snap weight {w:g}: snap x{gain:.2g}, "
+                                 f"robots' RMS error {1e3 * info['rms_m'][1]:.3g} mm)")
+            if gain > SMOOTH_MIN_GAIN:
+                best = (C, score, how)
+            self.log.append(("smoothed tracking fit", time.perf_counter() - t, best[2]))
+        self._guesses[key] = best
+        return best
 
     def _score(self, basis, C, duration, samples):
         plan = Plan(self.problem, basis, C, duration, info={"samples": samples})

@@ -264,8 +264,12 @@ def primary_guess(planner, start, goal, T, initial=None):
         strategy = "minimum-snap guess"
     else:
         motion = guide.primary
-        C0, _, how = guide.guess(motion, planner.basis, planner.K, T, planner.N)
+        C0, _, how = guide.smoothed(motion, planner.basis, planner.K, T, planner.N)
         strategy = f"{_motion_strategy(motion)} ({how})"
+        # the snap scale from the fit before smoothing: the objective's terms keep the
+        # balance they have without it (the jerk term is absolute)
+        planner.set_scale(guide.guess(motion, planner.basis, planner.K, T, planner.N)[0],
+                          start, goal, T)
     planner.set_scale(C0, start, goal, T)
     return guide, motion, strategy, C0
 
@@ -306,14 +310,14 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
         if motion is None or motion.kind == "straight":
             det = guide.motion("detour") if L.solved is None and L.remaining() > 0 else None
             if det is not None:
-                C, _, how = guide.guess(det, planner.basis, planner.K, T, planner.N)
+                C, _, how = guide.smoothed(det, planner.basis, planner.K, T, planner.N)
                 L.from_guess(_motion_strategy(det), f"{_motion_strategy(det)} ({how})",
                              planner, C, both, cap)
         elif motion.kind == "detour" and guide.straight is not None:
             if not motion.taut and L.solved is None and L.remaining() > 0:
                 det = guide.motion("taut")  # the shortcut path's plan failed: the taut one
                 if det is not None:
-                    C, _, how = guide.guess(det, planner.basis, planner.K, T, planner.N)
+                    C, _, how = guide.smoothed(det, planner.basis, planner.K, T, planner.N)
                     L.from_guess(_motion_strategy(det), f"{_motion_strategy(det)} ({how})",
                                  planner, C, (hess_user,), cap)
             C, _, _ = guide.guess(guide.straight, planner.basis, planner.K, T, planner.N)
@@ -324,7 +328,7 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
         if L.solved is None and L.remaining() > 0:
             det = guide.motion("detour", seed=1)
             if det is not None:
-                C, _, _ = guide.guess(det, planner.basis, planner.K, T, planner.N)
+                C, _, _ = guide.smoothed(det, planner.basis, planner.K, T, planner.N)
                 L.from_guess("another detour (seed 1)", "another detour (seed 1, wider margins)",
                              planner, C, ("exact",))
 

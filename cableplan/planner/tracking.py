@@ -87,15 +87,46 @@ def _residual(problem, basis, order, tau, T, start, goal):
     return F, nfree
 
 
+def _snap_residual(basis, order: int, C0: dict, outs) -> tuple[np.ndarray, np.ndarray]:
+    """(A, c) with the outputs' snap (the integral of the squared 4th derivative in tau, the
+    planner's snap term up to its constant factor) = |A x + c|^2 + const, ``x`` the free
+    control points in track_robots' layout (C0's rest control points fixed): per output and
+    coordinate x^T G x + 2 b^T x + const with G = L L^T the Gram block of the free points,
+    so A = L^T (block diagonal) and c = L^-1 b."""
+    r = order + 1
+    nfree = basis.size - 2 * r
+    G = basis.gram(4)
+    Gff = G[r:r + nfree, r:r + nfree]
+    L = np.linalg.cholesky(0.5 * (Gff + Gff.T))
+    nb = 3 * len(outs)
+    A = np.zeros((nb * nfree, nb * nfree))
+    c = np.zeros(nb * nfree)
+    for iq, q in enumerate(outs):
+        fixed = np.array(C0[q], float, copy=True)
+        fixed[r:r + nfree] = 0.0
+        for k in range(3):
+            i = (3 * iq + k) * nfree
+            A[i:i + nfree, i:i + nfree] = L.T
+            c[i:i + nfree] = np.linalg.solve(L, G[r:r + nfree] @ fixed[:, k])
+    return A, c
+
+
 def track_robots(problem, basis, order: int, C0: dict, robots: np.ndarray, tau: np.ndarray,
-                 T: float, max_iter: int = 30, tol: float = 2e-4):
+                 T: float, max_iter: int = 30, tol: float = 2e-4, smooth: float = 0.0,
+                 snap_ref: float | None = None):
     """Control points {point: (basis.size, 3)} whose exact map puts the robots on ``robots``
     (N, nR, 3) at normalized instants ``tau`` (N,), starting from ``C0`` (whose first and
     last ``order + 1`` control points, the rest states, are kept).
 
+    ``smooth`` > 0 adds the outputs' snap to the least squares (see SMOOTH_WEIGHTS in
+    guide.py): weighted so that a snap of ``snap_ref`` (default: C0's) counts as much as a
+    robots' RMS error of ``sqrt(smooth)`` mm; the fit then trades the robots' distance to
+    their path for smoother outputs.
+
     Returns (coeffs, info): ``info['rms_m']`` the robots' RMS position error before and after,
-    ``info['iterations']``.  Stops at an RMS error below ``tol`` m or when the error stops
-    decreasing; never returns a worse fit than ``C0``.
+    ``info['iterations']``, ``info['snap']`` the snap before and after (the units of
+    ``snap_ref``).  Stops at an RMS error below ``tol`` m (without ``smooth``) or when the
+    least squares stop decreasing; never returns a worse fit than ``C0``.
     """
     outs = list(problem.flatmap.outputs)
     r = order + 1
@@ -104,12 +135,30 @@ def track_robots(problem, basis, order: int, C0: dict, robots: np.ndarray, tau: 
     F, nfree = _residual(problem, basis, order, np.asarray(tau, float), float(T), start, goal)
     target = np.transpose(np.asarray(robots, float), (1, 2, 0)).reshape(-1, len(tau))
     x = np.concatenate([C0[q][r:r + nfree].ravel(order="F") for q in outs])
+    As, cs, mu = None, None, 0.0
+    if smooth > 0.0:
+        As, cs = _snap_residual(basis, order, C0, outs)
+        rs = As @ x + cs
+        snap_ref = float(rs @ rs) if snap_ref is None else float(snap_ref)
+        mu = smooth * 1e-6 * target.size / max(snap_ref, 1e-300)
+        tol = 0.0
+
+    def snap(x):
+        if As is None:
+            return None
+        rs = As @ x + cs
+        return float(rs @ rs)
 
     def ev(x):
         e, J = F(x, target)
         if not np.all(np.isfinite(e)):
             return np.inf, e, None
+        if As is not None:
+            rs = np.sqrt(mu) * (As @ x + cs)
+            return float(e @ e + rs @ rs), np.concatenate([e, rs]), np.vstack([J, np.sqrt(mu) * As])
         return float(e @ e), e, J
+
+    x_start = x.copy()
 
     cost, e, J = ev(x)
     cost0, lam, it = cost, 1e-3, 0
@@ -139,9 +188,14 @@ def track_robots(problem, basis, order: int, C0: dict, robots: np.ndarray, tau: 
         C = np.array(C0[q], float, copy=True)
         C[r:r + nfree] = x[3 * nfree * i: 3 * nfree * (i + 1)].reshape(nfree, 3, order="F")
         out[q] = C
-    n = max(e.size, 1)
+    n = max(target.size, 1)
+
+    def rms(x):
+        e, _ = F(x, target)
+        return float(np.sqrt(e @ e / n))
+
     if not np.isfinite(cost) or cost > cost0:
-        return {q: np.array(C0[q], float) for q in outs}, {
-            "rms_m": (float(np.sqrt(cost0 / n)), float(np.sqrt(cost0 / n))), "iterations": it}
-    return out, {"rms_m": (float(np.sqrt(cost0 / n)), float(np.sqrt(cost / n))),
-                 "iterations": it}
+        x = x_start
+        out = {q: np.array(C0[q], float) for q in outs}
+    return out, {"rms_m": (rms(x_start), rms(x)), "iterations": it,
+                 "snap": (snap(x_start), snap(x)), "snap_ref": snap_ref}
