@@ -336,6 +336,18 @@ def test_smoothed_guess_is_smoother_and_still_clean(monkeypatch):
     m2 = g2.motion("detour")
     Cs, s2, how2 = g2.smoothed(m2, pl.basis, pl.K, T, pl.N)
     assert "smoothed (snap weight" in how2 and s2 == 0.0
+    # the planner's rows met by the plain fit and not by any smoothed one: the plain fit
+    g4 = Guide(pl.problem, start, goal)
+    m4 = g4.motion("detour")
+    plain = g4.guess(m4, pl.basis, pl.K, T, pl.N)[0]
+    asked = []
+
+    def accept(Cx):
+        asked.append(Cx is plain)
+        return Cx is plain
+
+    assert g4.smoothed(m4, pl.basis, pl.K, T, pl.N, accept)[0] is plain
+    assert asked == [True, False]  # the plain fit, then the first smoothed one
     monkeypatch.setattr(guide_mod, "SMOOTH_MIN_GAIN", 1e-12)  # no gain is enough
     g3 = Guide(pl.problem, start, goal)
     m3 = g3.motion("detour")

@@ -186,11 +186,16 @@ class Guide:
         self._guesses[key] = (C, score, how)
         return C, score, how
 
-    def smoothed(self, motion: Motion, basis, order: int, duration: float, samples: int):
+    def smoothed(self, motion: Motion, basis, order: int, duration: float, samples: int,
+                 accept=None):
         """:meth:`guess`, and when that is a robot-tracking fit whose dense check is clean,
         the smoothest of its smoothed fits (SMOOTH_WEIGHTS) whose dense check is clean too,
         if its snap is at most SMOOTH_MIN_GAIN of the plain fit's: (control points,
-        violation score, how).  Remembered per basis."""
+        violation score, how).  ``accept(C) -> bool`` (the planner's rows met, see
+        ladder._rows_met): when it holds for the plain fit, a smoothed one must meet it too
+        (measured on unseen seeds 184 and 186: smoothed fits with a clean dense check missed
+        rows of the NLP by 1-2 mm, the feasible SQP could not start, and IPOPT diverged).
+        Remembered per basis."""
         key = ("smoothed", id(motion), basis.degree, basis.segments, float(duration))
         if key in self._guesses:
             return self._guesses[key]
@@ -201,11 +206,12 @@ class Guide:
             tau = np.linspace(0.0, 1.0, basis.size + 24)
             robots = motion.robots(basis, order, tau)
             Cw, ref, gain = C, None, 1.0
+            rows = accept is not None and accept(C)
             for w in SMOOTH_WEIGHTS:
                 Cw, info = track_robots(self.problem, basis, order, Cw, robots, tau, duration,
                                         max_iter=SMOOTH_ITER, smooth=w, snap_ref=ref)
                 ref = info["snap_ref"]  # the plain fit's snap, for every weight
-                if self._score(basis, Cw, duration, samples) > 0.0:
+                if self._score(basis, Cw, duration, samples) > 0.0 or (rows and not accept(Cw)):
                     break
                 gain = info["snap"][1] / max(ref, 1e-300)
                 best = (Cw, 0.0, f"{how}, smoothed (snap weight {w:g}: snap x{gain:.2g}, "

@@ -237,7 +237,14 @@ def _motion_strategy(motion) -> str:
         "quasi-static, detour (front end)"
 
 
-def primary_guess(planner, start, goal, T, initial=None):
+def _rows_met(planner, start, goal, hover, T):
+    """C -> whether the control points ``C`` meet every row of the planner's NLP (for
+    Guide.smoothed)."""
+    p = planner.parameters(start, goal, hover, T)
+    return lambda C: planner.feasible(planner._pack(C, T), p)
+
+
+def primary_guess(planner, start, goal, T, initial=None, hover=None):
     """The ladder's first initial point: (guide, motion, strategy, C0).
 
     ``guide``: the planner's own (when built for this start and goal) or a new one, None for
@@ -264,12 +271,15 @@ def primary_guess(planner, start, goal, T, initial=None):
         strategy = "minimum-snap guess"
     else:
         motion = guide.primary
-        C0, _, how = guide.smoothed(motion, planner.basis, planner.K, T, planner.N)
-        strategy = f"{_motion_strategy(motion)} ({how})"
         # the snap scale from the fit before smoothing: the objective's terms keep the
         # balance they have without it (the jerk term is absolute)
         planner.set_scale(guide.guess(motion, planner.basis, planner.K, T, planner.N)[0],
                           start, goal, T)
+        if hover is None:
+            _, _, hover = planner._boundaries(start, goal)
+        C0, _, how = guide.smoothed(motion, planner.basis, planner.K, T, planner.N,
+                                    _rows_met(planner, start, goal, hover, T))
+        strategy = f"{_motion_strategy(motion)} ({how})"
     planner.set_scale(C0, start, goal, T)
     return guide, motion, strategy, C0
 
@@ -280,7 +290,7 @@ def first_point(planner):
     that run the first attempt alone)."""
     start, goal, hover = planner._boundaries(None, None)
     T = planner.problem.duration
-    _, _, strategy, C0 = primary_guess(planner, start, goal, T)
+    _, _, strategy, C0 = primary_guess(planner, start, goal, T, hover=hover)
     return start, goal, hover, T, planner._pack(C0, T), strategy
 
 
@@ -291,7 +301,8 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
     hess_user = prob.solver["hessian"]
 
     # 1. the primary guess
-    guide, motion, strategy, C0 = primary_guess(planner, start, goal, T, initial)
+    guide, motion, strategy, C0 = primary_guess(planner, start, goal, T, initial, hover)
+    rows = _rows_met(planner, start, goal, hover, T)  # for the smoothed detours below
     # the objective's Hessian first (no second derivatives of the flatness map: each
     # iteration ~10x cheaper than the exact one; measured on generated problems with a shape
     # change: s8 59 -> 33 iterations, s31 4.8 -> 1.6 s, s73 2.6 -> 0.4 s); its iterates may
@@ -310,14 +321,14 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
         if motion is None or motion.kind == "straight":
             det = guide.motion("detour") if L.solved is None and L.remaining() > 0 else None
             if det is not None:
-                C, _, how = guide.smoothed(det, planner.basis, planner.K, T, planner.N)
+                C, _, how = guide.smoothed(det, planner.basis, planner.K, T, planner.N, rows)
                 L.from_guess(_motion_strategy(det), f"{_motion_strategy(det)} ({how})",
                              planner, C, both, cap)
         elif motion.kind == "detour" and guide.straight is not None:
             if not motion.taut and L.solved is None and L.remaining() > 0:
                 det = guide.motion("taut")  # the shortcut path's plan failed: the taut one
                 if det is not None:
-                    C, _, how = guide.smoothed(det, planner.basis, planner.K, T, planner.N)
+                    C, _, how = guide.smoothed(det, planner.basis, planner.K, T, planner.N, rows)
                     L.from_guess(_motion_strategy(det), f"{_motion_strategy(det)} ({how})",
                                  planner, C, (hess_user,), cap)
             C, _, _ = guide.guess(guide.straight, planner.basis, planner.K, T, planner.N)
@@ -328,7 +339,7 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
         if L.solved is None and L.remaining() > 0:
             det = guide.motion("detour", seed=1)
             if det is not None:
-                C, _, _ = guide.smoothed(det, planner.basis, planner.K, T, planner.N)
+                C, _, _ = guide.smoothed(det, planner.basis, planner.K, T, planner.N, rows)
                 L.from_guess("another detour (seed 1)", "another detour (seed 1, wider margins)",
                              planner, C, ("exact",))
 
