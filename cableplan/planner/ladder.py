@@ -53,6 +53,13 @@ HOMOTOPY = (0.25, 0.5, 0.75, 1.0)  # obstacle sizes of the homotopy
 #: failed feasible SQP solved (generated s92, n 12 with four robots: it converges after
 #: 27-31 s of its 30 s half, and in two suite runs stopped at its 37th iteration of 39)
 FSQP_SHARE = 0.75
+#: the share of the time left of the first IPOPT attempt from the primary guess (the others:
+#: half).  Measured: generated s89 (its primary guess misses rows, so IPOPT first) needs
+#: 203 iterations, 24-29 s, from its guess, about half of what is left after its 11 s of
+#: front end and build; on a loaded machine the half was cut at 173-194 iterations and the
+#: problem ended not found or not optimal at the limit.  In the suite and unseen-seed runs no
+#: later attempt solved a problem whose first IPOPT attempt ran to its deadline
+FIRST_SHARE = 0.75
 
 
 class _Ladder:
@@ -123,16 +130,18 @@ class _Ladder:
         score = self._score(plan)
         self.candidates.append((score, plan, f"{strategy} (the guess itself)"))
 
-    def from_guess(self, note, strategy, planner, C, hessians, cap=None):
+    def from_guess(self, note, strategy, planner, C, hessians, cap=None, first_share=0.5):
         """The guess ``C`` as a candidate (``note``), then the feasible SQP from it (see
         feasible_first) and an attempt per Hessian of ``hessians`` (the first capped at
-        ``cap`` iterations), all named after ``strategy``; returns the guess, packed."""
+        ``cap`` iterations and given ``first_share`` of the time left), all named after
+        ``strategy``; returns the guess, packed."""
         self.note_guess(note, planner, C)
         x = planner._pack(C, self.T)
         self.feasible_first(strategy, planner, x)
         for i, h in enumerate(hessians):
             self.attempt(f"{strategy}, {h} Hessian", planner, x, h,
-                         max_iter=cap if i == 0 else None)
+                         max_iter=cap if i == 0 else None,
+                         fraction=first_share if i == 0 else 0.5)
         return x
 
     def feasible_first(self, strategy, planner, x0):
@@ -165,10 +174,11 @@ class _Ladder:
         return "lbfgs" if hessian == "exact" and self.exact_slow else hessian
 
     def attempt(self, strategy, planner, x0, hessian, lam=None, theta=None, max_iter=None,
-                last=False, finish=True, method="ipopt"):
+                last=False, finish=True, method="ipopt", fraction=0.5):
         """One solve of the ladder, recorded; an objective-Hessian solve stops when it
         diverges (see callbacks.DIVERGED), an exact-Hessian one when it is too slow.
-        ``method`` "fsqp": the feasible SQP (see nlp.FSQP_OPTIONS) instead of IPOPT."""
+        ``method`` "fsqp": the feasible SQP (see nlp.FSQP_OPTIONS) instead of IPOPT.
+        ``fraction``: an IPOPT run's share of the time left."""
         if self.remaining() <= 0 or self.solved is not None:
             return None
         if method == "fsqp":
@@ -182,7 +192,7 @@ class _Ladder:
             hessian, strategy = "lbfgs", strategy.replace("exact Hessian",
                                                           "limited-memory Hessian")
         plan = planner.run(x0, self.start, self.goal, self.hover, self.T, hessian, lam=lam,
-                           max_iter=max_iter, deadline=self.share(last), theta=theta,
+                           max_iter=max_iter, deadline=self.share(last, fraction), theta=theta,
                            stall=not last,
                            slow_s=SLOW_ITERATION_S if hessian == "exact" else None,
                            diverge=hessian == "objective",
@@ -313,7 +323,7 @@ def solve_cold(planner, start, goal, hover, T, refine, initial=None, before=()):
     # (2. the exact Hessian from the same guess when the user's is the objective's)
     both = (hess_user, "exact") if hess_user == "objective" else (hess_user,)
     # first of all, when the guess meets every row: the feasible SQP (see feasible_first)
-    x0 = L.from_guess(strategy, strategy, planner, C0, both, cap)
+    x0 = L.from_guess(strategy, strategy, planner, C0, both, cap, FIRST_SHARE)
 
     # 3. obstacles (or another limit broken at rest on the straight way): detour, homotopy,
     # another detour

@@ -155,7 +155,8 @@ def track_robots(problem, basis, order: int, C0: dict, robots: np.ndarray, tau: 
             return np.inf, e, None
         if As is not None:
             rs = np.sqrt(mu) * (As @ x + cs)
-            return float(e @ e + rs @ rs), np.concatenate([e, rs]), np.vstack([J, np.sqrt(mu) * As])
+            return (float(e @ e + rs @ rs), np.concatenate([e, rs]),
+                    np.vstack([J, np.sqrt(mu) * As]))
         return float(e @ e), e, J
 
     x_start = x.copy()
