@@ -191,12 +191,14 @@ def track_robots(problem, basis, order: int, C0: dict, robots: np.ndarray, tau: 
         out[q] = C
     n = max(target.size, 1)
 
-    def rms(x):
+    def rms(x, c):  # the robots' RMS error (the cost itself without smoothing)
+        if As is None:
+            return float(np.sqrt(c / n))
         e, _ = F(x, target)
         return float(np.sqrt(e @ e / n))
 
     if not np.isfinite(cost) or cost > cost0:
-        x = x_start
+        x, cost = x_start, cost0
         out = {q: np.array(C0[q], float) for q in outs}
-    return out, {"rms_m": (rms(x_start), rms(x)), "iterations": it,
+    return out, {"rms_m": (rms(x_start, cost0), rms(x, cost)), "iterations": it,
                  "snap": (snap(x_start), snap(x)), "snap_ref": snap_ref}
