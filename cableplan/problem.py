@@ -22,8 +22,9 @@ __all__ = ["Problem", "load_problem", "parse_problem", "parse_cable", "Obstacle"
 #: snap weight when the objective names only a positive time weight (minimum time)
 SNAP_REGULARIZER = 1.0e-3
 #: default weight of the robots' mean squared jerk per (1 m/s^3)^2 (objective.jerk; 0 with
-#: a time weight or a path, whose terms say how the robots move): small beside a unit snap term at a smooth plan, it keeps the optimizer off
-#: plans whose robots swing between the collocation instants (see docs/problem-format.md)
+#: a time weight or a path, whose terms say how the robots move): small beside a unit snap
+#: term at a smooth plan, it keeps the optimizer off plans whose robots swing between the
+#: collocation instants (see docs/problem-format.md)
 JERK_WEIGHT = 1.0e-3
 PATH_TYPES = ("circle", "polynomial", "gaussian", "figure8")
 

@@ -57,6 +57,12 @@ def violation_score(check: dict, tension_min: float) -> float:
     return max(float(check[f]) / sc[f] for f in FAMILIES)
 
 
+def _tracking_instants(basis) -> np.ndarray:
+    """The normalized instants where the robot-tracking fit (plain and smoothed) compares the
+    robots with their path."""
+    return np.linspace(0.0, 1.0, basis.size + 24)
+
+
 def _segment_candidates(problem, order: int, base: int) -> list[int]:
     out = [base]
     for s in (order + 8, order + 12, order + 20, 2 * order + 24):
@@ -175,7 +181,7 @@ class Guide:
         score = self._score(basis, C, duration, samples)
         how = "rest-shape fit"
         if score > 0.0 and not motion.translation:
-            tau = np.linspace(0.0, 1.0, basis.size + 24)
+            tau = _tracking_instants(basis)
             Ct, info = track_robots(self.problem, basis, order, C,
                                     motion.robots(basis, order, tau), tau, duration)
             st = self._score(basis, Ct, duration, samples)
@@ -203,7 +209,7 @@ class Guide:
         best = (C, score, how)
         if score <= 0.0 and how.startswith("robot-tracking"):
             t = time.perf_counter()
-            tau = np.linspace(0.0, 1.0, basis.size + 24)
+            tau = _tracking_instants(basis)
             robots = motion.robots(basis, order, tau)
             Cw, ref, gain = C, None, 1.0
             rows = accept is not None and accept(C)

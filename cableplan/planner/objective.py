@@ -34,6 +34,13 @@ def instant_blocks(planner, Hs) -> ca.MX:
     return ca.mtimes([JY.T, blocks, JY])
 
 
+def at_instants(planner, fun) -> ca.MX:
+    """``fun`` (y, s, yaw, theta) -> (r, c) mapped over the planner's instants: (r, c N)."""
+    Ytau, _, _, s, yawp, TP, _ = planner._deriv_args
+    N = planner.N
+    return fun.map(N)(Ytau, ca.repmat(s, 1, N), ca.repmat(yawp, 1, N), ca.repmat(TP, 1, N))
+
+
 def objective_hessian(planner):
     """The objective's Hessian in X: exact for the snap/time/thrust/path terms, Gauss-Newton
     for the formation and jerk terms (no second derivatives of the flatness chain)."""
@@ -56,10 +63,7 @@ def objective_hessian(planner):
     for fun, weight in gn:
         A = ca.jacobian(fun(ytau, ss, yw, th), ytau)
         AtA = AtA + 2 * weight * ca.mtimes(A.T, A)
-    AtA = ca.Function("AtA", [ytau, ss, yw, th], [AtA]).map(planner.N)
-    Ytau, _, _, s, yawp, TP, _ = planner._deriv_args
-    M = AtA(Ytau, ca.repmat(s, 1, planner.N), ca.repmat(yawp, 1, planner.N),
-            ca.repmat(TP, 1, planner.N))  # (ny, ny N)
+    M = at_instants(planner, ca.Function("AtA", [ytau, ss, yw, th], [AtA]))  # (ny, ny N)
     return ca.hessian(planner._f_base, X)[0] + instant_blocks(planner, M)
 
 
@@ -134,10 +138,7 @@ class JerkHessian:
         if compiled not in self._assembled:
             pl = self.pl
             hk = self._lib_fn if compiled else self._instant()
-            Ytau, X, _, s, yawp, TP, _ = pl._deriv_args
-            N = pl.N
-            Hs = hk.map(N)(Ytau, ca.repmat(s, 1, N), ca.repmat(yawp, 1, N),
-                           ca.repmat(TP, 1, N))
-            H = pl._jerk_weight * instant_blocks(pl, Hs)
-            self._assembled[compiled] = ca.Function("hess_jerk", [X, pl.nlp["p"]], [H])
+            H = pl._jerk_weight * instant_blocks(pl, at_instants(pl, hk))
+            self._assembled[compiled] = ca.Function("hess_jerk", [pl.nlp["x"], pl.nlp["p"]],
+                                                    [H])
         return self._assembled[compiled]
